@@ -1,0 +1,1 @@
+"""The `cody` command line (installed as the package ``cody_cli``)."""

@@ -1,0 +1,29 @@
+"""Entry point of the `cody` command: sets MUJOCO_GL, registers the sub-commands."""
+
+from __future__ import annotations
+
+import os
+
+import typer
+
+from .train_cmd import register as register_train
+
+app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_show_locals=False,
+                  help="Train CoDy agents from pixels and analyse their encoders.")
+register_train(app)
+
+
+@app.callback()
+def _root() -> None:
+    """Train CoDy agents from pixels and analyse their encoders."""
+
+
+def main() -> None:
+    """Console entry point."""
+    # headless rendering; set here, never at library import
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    app()
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,15 @@
+"""cody_tools: train pixel-based RL agents with CoDy and analyse what their encoders learned."""
+
+__version__ = "0.1.0"
+
+from .checkpoints import LoadedEncoder, LoadedPolicy, load_encoder, load_policy
+from .config import PRESETS, TrainConfig, make_config
+from .errors import CheckpointError, NonFiniteLossError, UsageError
+from .methods import METHODS
+from .train import TrainResult, train
+
+__all__ = [
+    "CheckpointError", "LoadedEncoder", "LoadedPolicy", "METHODS", "NonFiniteLossError", "PRESETS",
+    "TrainConfig", "TrainResult", "UsageError", "__version__", "load_encoder", "load_policy",
+    "make_config", "train",
+]

@@ -1,0 +1,230 @@
+"""SAC from pixels with an optional auxiliary objective; ``update`` returns metrics, never logs."""
+
+from __future__ import annotations
+
+import copy
+import math
+from contextlib import contextmanager
+from typing import Iterator
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from .augment import random_shift
+from .config import TrainConfig
+from .methods import AuxiliaryModel, get_method
+from .networks import Actor, Critic, make_encoder, soft_update, weight_init
+from .replay import Batch
+
+
+class _ScaleGrad(torch.autograd.Function):
+    @staticmethod
+    def forward(ctx, x: torch.Tensor, scale: float) -> torch.Tensor:  # noqa: D102
+        ctx.scale = scale
+        return x.view_as(x)
+
+    @staticmethod
+    def backward(ctx, grad: torch.Tensor):  # noqa: D102
+        return grad * ctx.scale, None
+
+
+def scale_grad(x: torch.Tensor, scale: float) -> torch.Tensor:
+    """Identity forward; multiplies the gradient flowing back through ``x`` by ``scale``."""
+    return x if scale == 1.0 else _ScaleGrad.apply(x, scale)
+
+
+@contextmanager
+def frozen(module: nn.Module) -> Iterator[None]:
+    """Temporarily stop gradients into a module's parameters."""
+    flags = [p.requires_grad for p in module.parameters()]
+    module.requires_grad_(False)
+    try:
+        yield
+    finally:
+        for p, f in zip(module.parameters(), flags):
+            p.requires_grad_(f)
+
+
+class Agent:
+    """SAC (SAC-AE flavour) with the encoder trained by the critic and the method's auxiliary loss.
+
+    Every parameter belongs to exactly one optimiser. The encoder sits in the critic's
+    optimiser; the auxiliary loss reaches it through a gradient scaled by
+    ``encoder_lr / critic_lr``, so one Adam step applies rho_c to the critic gradient and
+    (to first order) rho_e to the auxiliary gradient, as the paper's algorithm does in two
+    steps, without stepping any parameter twice.
+    """
+
+    def __init__(self, cfg: TrainConfig, obs_shape: tuple[int, ...], action_dim: int,
+                 device: torch.device | str = "cpu") -> None:
+        self.cfg = cfg
+        self.spec = get_method(cfg.method)
+        self.device = torch.device(device)
+        self.action_dim = action_dim
+        self.target_entropy = -float(action_dim)
+        self.num_updates = 0
+        self._build(obs_shape)
+        self._build_optimizers()
+
+    # construction
+    def _build(self, obs_shape: tuple[int, ...]) -> None:
+        cfg, dev = self.cfg, self.device
+        self.encoder = make_encoder(obs_shape, self.spec.pixels, cfg.latent_dim, cfg.num_filters)
+        latent = self.encoder.latent_dim
+        self.actor = Actor(latent, self.action_dim, cfg.hidden_dim, cfg.actor_log_std_min,
+                           cfg.actor_log_std_max)
+        self.critic = Critic(latent, self.action_dim, cfg.hidden_dim)
+        self.aux = None
+        if self.spec.objectives:
+            weights = {"mvmi": cfg.mvmi_weight, "tmi": cfg.tmi_weight, "pred": cfg.pred_weight,
+                       "curl": cfg.curl_weight}
+            self.aux = AuxiliaryModel(self.spec, weights, latent, self.action_dim, cfg.action_embed_dim,
+                                      cfg.action_hidden_dim, cfg.transition_hidden_dim,
+                                      cfg.dynamics_layernorm)
+        for m in self.online_modules().values():
+            m.apply(weight_init)
+        # targets start as exact copies of their online networks
+        self.encoder_target = copy.deepcopy(self.encoder).requires_grad_(False)
+        self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
+        if self.aux is not None and self.aux.dynamics is not None:
+            dyn = self.aux.dynamics
+            dyn.transition_target.load_state_dict(dyn.transition.state_dict())
+        for m in self.modules().values():
+            m.to(dev)
+        self.log_alpha = torch.tensor(math.log(cfg.init_temperature), device=dev, requires_grad=True)
+
+    def _build_optimizers(self) -> None:
+        cfg = self.cfg
+        self.optimizers: dict[str, torch.optim.Optimizer] = {
+            "critic": torch.optim.Adam(list(self.critic.parameters()) + list(self.encoder.parameters()),
+                                       lr=cfg.critic_lr),
+            "actor": torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr),
+            "alpha": torch.optim.Adam([self.log_alpha], lr=cfg.alpha_lr, betas=(cfg.alpha_beta, 0.999)),
+        }
+        if self.aux is not None:
+            self.optimizers["aux"] = torch.optim.Adam(self.aux.online_parameters(), lr=cfg.encoder_lr)
+        self.aux_grad_scale = cfg.encoder_lr / cfg.critic_lr
+
+    def online_modules(self) -> dict[str, nn.Module]:
+        """Trained modules (the auxiliary model also holds the target transition model)."""
+        mods: dict[str, nn.Module] = {"encoder": self.encoder, "actor": self.actor, "critic": self.critic}
+        if self.aux is not None:
+            mods["aux"] = self.aux
+        return mods
+
+    def modules(self) -> dict[str, nn.Module]:
+        """All modules, targets included."""
+        mods = self.online_modules()
+        if hasattr(self, "encoder_target"):
+            mods.update(encoder_target=self.encoder_target, critic_target=self.critic_target)
+        return mods
+
+    @property
+    def alpha(self) -> torch.Tensor:
+        return self.log_alpha.exp()
+
+    # acting
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
+        """Action for one observation; the mean action when ``deterministic``."""
+        x = torch.as_tensor(obs, device=self.device).unsqueeze(0)
+        mean, sample, _ = self.actor(self.encoder(x))
+        return (mean if deterministic else sample)[0].cpu().numpy()
+
+    # learning
+    def _views(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+        """Augmented (first view, second view or None, next observation)."""
+        if not self.spec.pixels:
+            return batch.obs, None, batch.next_obs
+        pad = self.cfg.aug_pad
+        needs_second = bool({"mvmi", "curl"}.intersection(self.spec.objectives))
+        s1 = random_shift(batch.obs, pad)
+        s2 = random_shift(batch.obs, pad) if needs_second else None
+        return s1, s2, random_shift(batch.next_obs, pad)
+
+    def _encode(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
+        """One online pass and one target pass: (z1, z2 or None, z_next)."""
+        s1, s2, nxt = self._views(batch)
+        z1 = self.encoder(s1)
+        with torch.no_grad():
+            if s2 is None:
+                return z1, None, self.encoder_target(nxt)
+            z2, z_next = self.encoder_target(torch.cat([s2, nxt])).split([s2.shape[0], nxt.shape[0]])
+        return z1, z2, z_next
+
+    def _critic_loss(self, z1: torch.Tensor, z_next: torch.Tensor, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
+        with torch.no_grad():
+            _, next_action, next_logp = self.actor(z_next)
+            tq1, tq2 = self.critic_target(z_next, next_action)
+            soft_v = torch.min(tq1, tq2) - self.alpha * next_logp
+            target = batch.reward + batch.discount * self.cfg.discount * soft_v
+        q1, q2 = self.critic(z1, batch.action)
+        return F.mse_loss(q1, target) + F.mse_loss(q2, target), q1.mean()
+
+    def _actor_step(self, z: torch.Tensor) -> dict[str, torch.Tensor]:
+        with frozen(self.critic):
+            _, action, logp = self.actor(z)
+            q1, q2 = self.critic(z, action)
+            actor_loss = (self.alpha.detach() * logp - torch.min(q1, q2)).mean()
+        self.optimizers["actor"].zero_grad(set_to_none=True)
+        actor_loss.backward()
+        self.optimizers["actor"].step()
+        alpha_loss = (self.alpha * (-logp.detach() - self.target_entropy)).mean()
+        self.optimizers["alpha"].zero_grad(set_to_none=True)
+        alpha_loss.backward()
+        self.optimizers["alpha"].step()
+        return {"losses/actor": actor_loss.detach(), "losses/alpha": alpha_loss.detach(),
+                "train/entropy": -logp.detach().mean(), "train/alpha": self.alpha.detach()}
+
+    def update(self, batch: Batch) -> dict[str, torch.Tensor]:
+        """One gradient step on a replay batch; returns detached metric tensors."""
+        z1, z2, z_next = self._encode(batch)
+        critic_loss, q_mean = self._critic_loss(z1, z_next, batch)
+        metrics = {"losses/critic": critic_loss.detach(), "train/q_mean": q_mean.detach()}
+        loss = critic_loss
+        if self.aux is not None:
+            aux_total, parts = self.aux(scale_grad(z1, self.aux_grad_scale), z2, z_next, batch.action)
+            loss = loss + aux_total
+            metrics["losses/aux_total"] = aux_total.detach()
+            metrics.update({f"losses/{k}": v.detach() for k, v in parts.items()})
+        names = ["critic"] + (["aux"] if self.aux is not None else [])
+        for n in names:
+            self.optimizers[n].zero_grad(set_to_none=True)
+        loss.backward()
+        for n in names:
+            self.optimizers[n].step()
+        if self.num_updates % self.cfg.actor_update_freq == 0:
+            metrics.update(self._actor_step(z1.detach()))
+        if self.num_updates % self.cfg.target_update_freq == 0:
+            self.update_targets()
+        self.num_updates += 1
+        return metrics
+
+    def update_targets(self) -> None:
+        """EMA steps of every target network."""
+        soft_update(self.critic_target, self.critic, self.cfg.critic_tau)
+        soft_update(self.encoder_target, self.encoder, self.cfg.encoder_tau)
+        if self.aux is not None:
+            self.aux.update_targets(self.cfg.transition_tau)
+
+    # persistence
+    def state_dict(self) -> dict:
+        """Every module, optimiser and counter, as tensors and plain data."""
+        return {
+            "modules": {n: m.state_dict() for n, m in self.modules().items()},
+            "optimizers": {n: o.state_dict() for n, o in self.optimizers.items()},
+            "log_alpha": self.log_alpha.detach().clone(),
+            "num_updates": self.num_updates,
+        }
+
+    def load_state_dict(self, state: dict) -> None:
+        """Restore what ``state_dict`` returned."""
+        for n, m in self.modules().items():
+            m.load_state_dict(state["modules"][n])
+        with torch.no_grad():
+            self.log_alpha.copy_(state["log_alpha"])
+        for n, o in self.optimizers.items():
+            o.load_state_dict(state["optimizers"][n])
+        self.num_updates = int(state["num_updates"])

@@ -1,0 +1,132 @@
+"""Configuration of a training run: one dataclass, documented per field, plus presets.
+
+Every field carries a ``help`` text; the CLI turns each field into an option and
+``docs/training.md`` lists them all (a test keeps the page in step with this file).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from typing import Any
+
+from .errors import UsageError
+
+
+def _f(default: Any, help: str, group: str) -> Any:
+    return field(default=default, metadata={"help": help, "group": group})
+
+
+@dataclass
+class TrainConfig:
+    """Everything that defines one training run. Defaults are the paper's values."""
+
+    # run
+    task: str = _f("cartpole-swingup", "Task name `domain-task` (see `cody_tools.envs.TASKS`).", "run")
+    method: str = _f("cody", "cody, non-tem, non-pred, non-mv, curl, pixel-sac or state-sac.", "run")
+    seed: int = _f(1, "Seed of networks, replay sampling and environments.", "run")
+    steps: int = _f(500_000, "Training budget in environment steps (simulator frames).", "run")
+    device: str = _f("auto", "auto (CUDA when available), cpu or cuda.", "run")
+    # environment
+    action_repeat: int = _f(0, "Frames per agent step; 0 = the task's value from the paper.", "env")
+    episode_length: int = _f(1000, "Episode length in environment steps.", "env")
+    frame_stack: int = _f(3, "Number of stacked RGB frames per observation.", "env")
+    image_size: int = _f(84, "Rendered frame height and width in pixels.", "env")
+    # replay and schedule
+    batch_size: int = _f(0, "Minibatch size; 0 = the task's value from the paper.", "schedule")
+    replay_capacity: int = _f(100_000, "Replay capacity in transitions.", "schedule")
+    init_steps: int = _f(1000, "Environment steps of uniform random actions before updates start.", "schedule")
+    eval_every: int = _f(10_000, "Evaluate (and checkpoint) every this many environment steps.", "schedule")
+    eval_episodes: int = _f(10, "Episodes per evaluation, deterministic (mean) actions.", "schedule")
+    aug_pad: int = _f(4, "Random shift augmentation range in pixels ([-pad, pad]).", "schedule")
+    # networks
+    latent_dim: int = _f(50, "Size of the encoder output z.", "networks")
+    num_filters: int = _f(32, "Channels of each of the 4 conv layers (3x3; strides 2,1,1,1).", "networks")
+    hidden_dim: int = _f(1024, "Hidden width of actor and critic MLPs.", "networks")
+    action_embed_dim: int = _f(16, "Size of the action encoder output c.", "networks")
+    action_hidden_dim: int = _f(512, "Hidden width of the action encoder.", "networks")
+    transition_hidden_dim: int = _f(1024, "Hidden width of the transition model.", "networks")
+    dynamics_layernorm: bool = _f(True, "LayerNorm on action-encoder and transition outputs (authors' code).", "networks")
+    actor_log_std_min: float = _f(-10.0, "Lower bound of the policy's log standard deviation.", "networks")
+    actor_log_std_max: float = _f(2.0, "Upper bound of the policy's log standard deviation.", "networks")
+    # optimisation
+    actor_lr: float = _f(1e-3, "Actor learning rate (rho_a).", "optim")
+    critic_lr: float = _f(1e-3, "Critic learning rate (rho_c); also the encoder's step size for the critic loss.", "optim")
+    encoder_lr: float = _f(1e-5, "Auxiliary learning rate (rho_e): encoder (auxiliary loss), action encoder, transition model, bilinear W. The authors' launcher used 1e-3.", "optim")
+    alpha_lr: float = _f(1e-4, "Temperature learning rate.", "optim")
+    alpha_beta: float = _f(0.5, "Adam beta1 of the temperature optimiser.", "optim")
+    init_temperature: float = _f(0.1, "Initial SAC temperature alpha.", "optim")
+    discount: float = _f(0.99, "Discount factor gamma.", "optim")
+    critic_tau: float = _f(0.01, "EMA coefficient of the target Q-functions (tau_Q).", "optim")
+    encoder_tau: float = _f(0.05, "EMA coefficient of the target encoder (tau_e).", "optim")
+    transition_tau: float = _f(0.05, "EMA coefficient of the target transition model (paper 0.05; authors' code 0.005).", "optim")
+    target_update_freq: int = _f(2, "Update all target networks every this many gradient steps.", "optim")
+    actor_update_freq: int = _f(2, "Update actor and temperature every this many gradient steps.", "optim")
+    # auxiliary weights
+    mvmi_weight: float = _f(1.0, "Weight of the multi-view InfoNCE loss L_MVMI.", "aux")
+    tmi_weight: float = _f(100.0, "lambda: weight of the temporal InfoNCE loss L_TMI.", "aux")
+    pred_weight: float = _f(1000.0, "eta: weight of the latent prediction loss L_pred.", "aux")
+    curl_weight: float = _f(1.0, "Weight of CURL's contrastive loss.", "aux")
+    # output
+    tensorboard: bool = _f(True, "Write TensorBoard event files into the run folder.", "output")
+    progress: bool = _f(True, "Show a progress bar.", "output")
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-compatible dict of every field."""
+        return dataclasses.asdict(self)
+
+    def to_json(self) -> str:
+        return json.dumps(self.to_dict(), indent=2, sort_keys=True)
+
+
+PRESETS: dict[str, dict[str, Any]] = {
+    # the paper's setting: every default as it is
+    "paper": {},
+    # a few minutes on 2 CPU cores: same networks, small budget and batch
+    "smoke": {
+        "steps": 3000,
+        "batch_size": 32,
+        "replay_capacity": 10_000,
+        "init_steps": 1000,
+        "eval_every": 1500,
+        "eval_episodes": 2,
+    },
+}
+
+FIELD_NAMES = tuple(f.name for f in dataclasses.fields(TrainConfig))
+
+
+def field_docs() -> list[tuple[str, str, Any, str, str]]:
+    """(name, type, default, group, help) of every TrainConfig field, in order."""
+    out = []
+    for f in dataclasses.fields(TrainConfig):
+        tname = f.type if isinstance(f.type, str) else f.type.__name__
+        out.append((f.name, tname, f.default, f.metadata["group"], f.metadata["help"]))
+    return out
+
+
+def make_config(preset: str = "paper", **overrides: Any) -> TrainConfig:
+    """Build a config from a preset and field overrides.
+
+    Args:
+        preset: a key of ``PRESETS``.
+        **overrides: field values that replace the preset's; ``None`` values are ignored.
+
+    Raises:
+        UsageError: unknown preset or field.
+    """
+    if preset not in PRESETS:
+        raise UsageError(f"unknown preset '{preset}'; choose one of: {', '.join(PRESETS)}")
+    values = dict(PRESETS[preset])
+    for key, value in overrides.items():
+        if key not in FIELD_NAMES:
+            raise UsageError(f"unknown config field '{key}'; known fields: {', '.join(FIELD_NAMES)}")
+        if value is not None:
+            values[key] = value
+    return TrainConfig(**values)
+
+
+def config_from_dict(data: dict[str, Any]) -> TrainConfig:
+    """Rebuild a config saved by ``to_dict`` (unknown keys from other versions are dropped)."""
+    return TrainConfig(**{k: v for k, v in data.items() if k in FIELD_NAMES})

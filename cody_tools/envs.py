@@ -1,0 +1,447 @@
+"""DeepMind Control Suite environments with pixel observations and frame stacking.
+
+The registry :data:`TASKS` lists the benchmark tasks with their customary action
+repeat and batch size. :func:`make_env` builds a :class:`DMCEnv` whose
+:meth:`DMCEnv.reset` and :meth:`DMCEnv.step` return :class:`Step` records.
+
+Rendering goes through MuJoCo; choose the backend with the ``MUJOCO_GL``
+environment variable (e.g. ``egl``) *before* importing dm_control. This module
+never sets it.
+"""
+
+from __future__ import annotations
+
+import difflib
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+__all__ = [
+    "ALIASES",
+    "TASKS",
+    "DMCEnv",
+    "Step",
+    "TaskSpec",
+    "UnknownTaskError",
+    "get_task",
+    "make_env",
+]
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """A registered DMC task.
+
+    Attributes:
+        name: Registry key, ``"<domain>-<task>"``.
+        domain: dm_control domain name, e.g. ``"ball_in_cup"``.
+        task: dm_control task name, e.g. ``"catch"``.
+        action_repeat: Default number of env steps per agent step.
+        batch_size: Default training batch size.
+    """
+
+    name: str
+    domain: str
+    task: str
+    action_repeat: int
+    batch_size: int
+
+
+def _spec(domain: str, task: str, action_repeat: int, batch_size: int = 256) -> TaskSpec:
+    return TaskSpec(f"{domain}-{task}", domain, task, action_repeat, batch_size)
+
+
+TASKS: dict[str, TaskSpec] = {
+    s.name: s
+    for s in (
+        _spec("ball_in_cup", "catch", 4),
+        _spec("finger", "spin", 2),
+        _spec("reacher", "easy", 4),
+        _spec("cartpole", "swingup", 8),
+        _spec("cartpole", "balance", 8),
+        _spec("walker", "walk", 2),
+        _spec("walker", "run", 2),
+        _spec("walker", "stand", 2),
+        _spec("cheetah", "run", 4, 512),
+    )
+}
+
+ALIASES: dict[str, str] = {"ball-in-cup-catch": "ball_in_cup-catch"}
+
+
+class UnknownTaskError(ValueError):
+    """Raised by :func:`get_task` for a name that is neither a task nor an alias."""
+
+
+def get_task(name: str) -> TaskSpec:
+    """Look up a task by registry name or alias.
+
+    Args:
+        name: A key of :data:`TASKS` or :data:`ALIASES`.
+
+    Returns:
+        The matching :class:`TaskSpec`.
+
+    Raises:
+        UnknownTaskError: If the name is unknown; the one-line message suggests
+            the closest name and lists all known tasks.
+    """
+    if name in TASKS:
+        return TASKS[name]
+    if name in ALIASES:
+        return TASKS[ALIASES[name]]
+    raise UnknownTaskError(_unknown_task_message(name))
+
+
+def _unknown_task_message(name: str) -> str:
+    close = difflib.get_close_matches(name, [*TASKS, *ALIASES], n=1)
+    hint = f"; did you mean '{ALIASES.get(close[0], close[0])}'?" if close else ";"
+    return f"unknown task '{name}'{hint} known tasks: {', '.join(sorted(TASKS))}"
+
+
+@dataclass
+class Step:
+    """What the environment returns after a reset or an agent step.
+
+    Attributes:
+        obs: Pixels: uint8 ``(3*k, H, W)``, the last ``k`` frames stacked on the
+            channel axis, oldest first. State: float32 ``(D,)``.
+        frame: Pixels: the newest uint8 frame ``(3, H, W)``; state mode: None.
+        item: What a replay buffer stores once per step: the newest frame for
+            pixels, the state vector for state mode.
+        reward: Reward summed over the action repeat (0.0 at reset).
+        discount: Always 1.0: the DMC time limit is not a terminal state.
+        last: True when the episode is over.
+        qpos: float64 copy of ``physics.data.qpos``.
+        qvel: float64 copy of ``physics.data.qvel``.
+        step: Agent steps since reset.
+    """
+
+    obs: np.ndarray
+    frame: np.ndarray | None
+    item: np.ndarray
+    reward: float
+    discount: float
+    last: bool
+    qpos: np.ndarray
+    qvel: np.ndarray
+    step: int
+
+
+def _check_min(name: str, value: int, minimum: int) -> None:
+    if int(value) != value or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+
+
+class DMCEnv:
+    """A dm_control task with action repeat, pixel rendering and frame stacking.
+
+    Build it with :func:`make_env`.
+    """
+
+    def __init__(
+        self,
+        spec: TaskSpec,
+        *,
+        seed: int,
+        pixels: bool = True,
+        frame_stack: int = 3,
+        image_size: int = 84,
+        camera_id: int = 0,
+        action_repeat: int | None = None,
+        episode_length: int = 1000,
+    ) -> None:
+        """Validate the settings and load the dm_control environment.
+
+        Args: see :func:`make_env`.
+        """
+        action_repeat = spec.action_repeat if action_repeat is None else action_repeat
+        _check_min("frame_stack", frame_stack, 1)
+        _check_min("image_size", image_size, 16)
+        _check_min("action_repeat", action_repeat, 1)
+        _check_min("episode_length", episode_length, 1)
+
+        from dm_control import suite  # deferred: importing it picks the GL backend
+
+        self._spec = spec
+        self._pixels = bool(pixels)
+        self._k = int(frame_stack) if self._pixels else 1
+        self._size = int(image_size)
+        self._camera_id = int(camera_id)
+        self._repeat = int(action_repeat)
+        self._length = int(episode_length)
+        self._env = suite.load(spec.domain, spec.task, task_kwargs={"random": seed})
+
+        aspec = self._env.action_spec()
+        self._low = np.broadcast_to(aspec.minimum, aspec.shape).astype(np.float32)
+        self._high = np.broadcast_to(aspec.maximum, aspec.shape).astype(np.float32)
+        self._state_dim = sum(int(np.prod(s.shape)) for s in self._env.observation_spec().values())
+
+        self._frames: deque[np.ndarray] = deque(maxlen=self._k)
+        self._env_steps = 0
+        self._agent_steps = 0
+        self._done = True
+        self._needs_reset = True
+
+    # ---- properties -------------------------------------------------------
+
+    @property
+    def spec(self) -> TaskSpec:
+        """The task this environment runs."""
+        return self._spec
+
+    @property
+    def pixels(self) -> bool:
+        """Whether observations are rendered frames (else state vectors)."""
+        return self._pixels
+
+    @property
+    def action_repeat(self) -> int:
+        """Env steps per agent step."""
+        return self._repeat
+
+    @property
+    def frame_stack(self) -> int:
+        """Frames per observation (1 in state mode)."""
+        return self._k
+
+    @property
+    def image_size(self) -> int:
+        """Height and width of rendered frames."""
+        return self._size
+
+    @property
+    def obs_shape(self) -> tuple[int, ...]:
+        """``(3*k, H, W)`` for pixels, ``(D,)`` for state."""
+        if self._pixels:
+            return (3 * self._k, self._size, self._size)
+        return (self._state_dim,)
+
+    @property
+    def item_shape(self) -> tuple[int, ...]:
+        """Shape of :attr:`Step.item`: one frame ``(3, H, W)`` or ``(D,)``."""
+        if self._pixels:
+            return (3, self._size, self._size)
+        return (self._state_dim,)
+
+    @property
+    def item_dtype(self) -> type:
+        """``np.uint8`` for pixels, ``np.float32`` for state."""
+        return np.uint8 if self._pixels else np.float32
+
+    @property
+    def action_dim(self) -> int:
+        """Number of action dimensions."""
+        return int(self._low.shape[0])
+
+    @property
+    def action_low(self) -> np.ndarray:
+        """Lower action bounds, float32 ``(action_dim,)``."""
+        return self._low.copy()
+
+    @property
+    def action_high(self) -> np.ndarray:
+        """Upper action bounds, float32 ``(action_dim,)``."""
+        return self._high.copy()
+
+    @property
+    def episode_length(self) -> int:
+        """Episode length in env steps (not agent steps)."""
+        return self._length
+
+    @property
+    def physics(self) -> Any:
+        """The underlying dm_control physics (read access for diagnostics)."""
+        return self._env.physics
+
+    # ---- episode ----------------------------------------------------------
+
+    def reset(self) -> Step:
+        """Start a new episode.
+
+        Returns:
+            The first step; in pixel mode its stack holds ``k`` copies of the
+            first frame.
+        """
+        time_step = self._env.reset()
+        self._env_steps = 0
+        self._agent_steps = 0
+        self._needs_reset = False
+        frame = self._observe(time_step.observation, reset=True)
+        return self._make_step(time_step.observation, frame, 0.0, last=False)
+
+    def step(self, action: np.ndarray) -> Step:
+        """Apply an action for ``action_repeat`` env steps.
+
+        The action is clipped to the bounds. Repeats stop early when the
+        episode ends. Pixel mode renders once, after the repeats.
+
+        Args:
+            action: Array-like of shape ``(action_dim,)``.
+
+        Returns:
+            The resulting step with the reward summed over the repeats.
+
+        Raises:
+            RuntimeError: If called before :meth:`reset` or after the episode ended.
+            ValueError: If the action has the wrong shape.
+        """
+        if self._needs_reset:
+            raise RuntimeError("episode is over (or never started): call reset() first")
+        action = np.asarray(action, dtype=np.float64)
+        if action.shape != self._low.shape:
+            raise ValueError(f"action must have shape {self._low.shape}, got {action.shape}")
+        action = np.clip(action, self._low, self._high)
+
+        reward, dm_last = 0.0, False
+        for _ in range(self._repeat):
+            time_step = self._env.step(action)
+            self._env_steps += 1
+            reward += float(time_step.reward or 0.0)
+            dm_last = time_step.last()
+            if dm_last or self._env_steps >= self._length:
+                break
+        self._agent_steps += 1
+        last = dm_last or self._env_steps >= self._length
+        self._needs_reset = last
+        frame = self._observe(time_step.observation, reset=False)
+        return self._make_step(time_step.observation, frame, reward, last=last)
+
+    def _observe(self, observation: dict[str, np.ndarray], *, reset: bool) -> np.ndarray | None:
+        """Render and push a frame (pixels) and return it; None in state mode."""
+        if not self._pixels:
+            return None
+        image = self._env.physics.render(self._size, self._size, camera_id=self._camera_id)
+        frame = np.ascontiguousarray(image.transpose(2, 0, 1))
+        if reset:
+            self._frames.clear()
+            self._frames.extend([frame] * self._k)
+        else:
+            self._frames.append(frame)
+        return frame
+
+    def _make_step(
+        self,
+        observation: dict[str, np.ndarray],
+        frame: np.ndarray | None,
+        reward: float,
+        *,
+        last: bool,
+    ) -> Step:
+        if frame is not None:
+            obs = np.concatenate(self._frames, axis=0)
+            item = frame
+        else:
+            obs = _flatten_observation(observation)
+            item = obs.copy()
+        data = self._env.physics.data
+        return Step(
+            obs=obs,
+            frame=frame,
+            item=item,
+            reward=float(reward),
+            discount=1.0,
+            last=bool(last),
+            qpos=np.array(data.qpos, dtype=np.float64),
+            qvel=np.array(data.qvel, dtype=np.float64),
+            step=self._agent_steps,
+        )
+
+    # ---- RNG state --------------------------------------------------------
+
+    def random_state(self) -> dict[str, Any]:
+        """Snapshot the task's ``np.random.RandomState`` (drives resets).
+
+        Returns:
+            ``{"keys": int64 tensor (624,), "pos": int, "has_gauss": int,
+            "cached_gaussian": float}``, storable with ``torch.save`` and
+            loadable with ``torch.load(..., weights_only=True)``.
+        """
+        _, keys, pos, has_gauss, cached = self._env.task.random.get_state()
+        return {
+            "keys": torch.from_numpy(keys.astype(np.int64)),
+            "pos": int(pos),
+            "has_gauss": int(has_gauss),
+            "cached_gaussian": float(cached),
+        }
+
+    def set_random_state(self, state: dict[str, Any]) -> None:
+        """Restore a snapshot taken by :meth:`random_state`.
+
+        Args:
+            state: The dict returned by :meth:`random_state` (keys may be a
+                tensor or a numpy array).
+        """
+        keys = state["keys"]
+        keys = keys.numpy() if isinstance(keys, torch.Tensor) else np.asarray(keys)
+        self._env.task.random.set_state(
+            (
+                "MT19937",
+                keys.astype(np.uint32),
+                int(state["pos"]),
+                int(state["has_gauss"]),
+                float(state["cached_gaussian"]),
+            )
+        )
+
+    def close(self) -> None:
+        """Release the dm_control environment and its rendering context."""
+        self._env.close()
+
+    def __enter__(self) -> DMCEnv:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def _flatten_observation(observation: dict[str, np.ndarray]) -> np.ndarray:
+    """Concatenate dm_control's observation dict values, in order, as float32."""
+    parts = [np.asarray(v, dtype=np.float32).ravel() for v in observation.values()]
+    return np.concatenate(parts)
+
+
+def make_env(
+    task: str | TaskSpec,
+    *,
+    seed: int,
+    pixels: bool = True,
+    frame_stack: int = 3,
+    image_size: int = 84,
+    camera_id: int = 0,
+    action_repeat: int | None = None,
+    episode_length: int = 1000,
+) -> DMCEnv:
+    """Create a DMC environment.
+
+    Args:
+        task: Registry name, alias or :class:`TaskSpec`.
+        seed: Seed of the task's random state (``task_kwargs={"random": seed}``).
+        pixels: Render frames (True) or return flat state vectors (False).
+        frame_stack: Frames per pixel observation (ignored in state mode).
+        image_size: Height and width of rendered frames, >= 16.
+        camera_id: MuJoCo camera used for rendering.
+        action_repeat: Env steps per agent step; None uses the task default.
+        episode_length: Episode length in env steps.
+
+    Returns:
+        The environment; call :meth:`DMCEnv.reset` before stepping.
+
+    Raises:
+        UnknownTaskError: For an unknown task name.
+        ValueError: For an out-of-range setting.
+    """
+    spec = task if isinstance(task, TaskSpec) else get_task(task)
+    return DMCEnv(
+        spec,
+        seed=seed,
+        pixels=pixels,
+        frame_stack=frame_stack,
+        image_size=image_size,
+        camera_id=camera_id,
+        action_repeat=action_repeat,
+        episode_length=episode_length,
+    )

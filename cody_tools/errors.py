@@ -1,0 +1,21 @@
+"""Exceptions of cody_tools; the CLI maps each to a one-line message."""
+
+from __future__ import annotations
+
+
+class UsageError(ValueError):
+    """Bad user input: an unknown name, an out-of-range value, a clash with an existing run."""
+
+
+class CheckpointError(ValueError):
+    """A file is missing, is not a cody checkpoint, is too new, or holds pickled objects."""
+
+
+class NonFiniteLossError(RuntimeError):
+    """A training loss became NaN or infinite."""
+
+    def __init__(self, loss: str, step: int) -> None:
+        super().__init__(f"loss '{loss}' became non-finite at environment step {step}; "
+                         "the run stopped and the last checkpoint was kept")
+        self.loss = loss
+        self.step = step

@@ -1,0 +1,30 @@
+"""L_MVMI: multi-view InfoNCE between predicted next latents of two views."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .infonce import bilinear_scores, info_nce
+
+
+def mvmi_loss(zhat1: torch.Tensor, zhat2: torch.Tensor, W2: torch.Tensor) -> torch.Tensor:
+    """InfoNCE with score zhat1^T W2 zhat2.
+
+    Args:
+        zhat1: online prediction g(phi(s^1), c), (B, d).
+        zhat2: target prediction g'(phi'(s^2), c), (B, d); no gradient flows into it.
+        W2: (d, d) learned matrix.
+    """
+    return info_nce(bilinear_scores(zhat1, W2, zhat2.detach()))
+
+
+class MultiViewInfoNCE(nn.Module):
+    """Holds W2 of L_MVMI."""
+
+    def __init__(self, latent_dim: int) -> None:
+        super().__init__()
+        self.W = nn.Parameter(torch.rand(latent_dim, latent_dim))
+
+    def forward(self, zhat1: torch.Tensor, zhat2: torch.Tensor) -> torch.Tensor:
+        return mvmi_loss(zhat1, zhat2, self.W)

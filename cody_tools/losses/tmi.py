@@ -1,0 +1,31 @@
+"""L_TMI: temporal InfoNCE between [z_t, c_t] and the next latent z_{t+1}."""
+
+from __future__ import annotations
+
+import torch
+from torch import nn
+
+from .infonce import bilinear_scores, info_nce
+
+
+def tmi_loss(z: torch.Tensor, c: torch.Tensor, z_next: torch.Tensor, W1: torch.Tensor) -> torch.Tensor:
+    """InfoNCE with score m(z, c)^T W1 z_next, m the concatenation.
+
+    Args:
+        z: online latents of the first view, (B, d).
+        c: action embeddings, (B, n).
+        z_next: target latents of the next observations, (B, d); no gradient flows into them.
+        W1: (d + n, d) learned matrix.
+    """
+    return info_nce(bilinear_scores(torch.cat([z, c], dim=1), W1, z_next.detach()))
+
+
+class TemporalInfoNCE(nn.Module):
+    """Holds W1 of L_TMI."""
+
+    def __init__(self, latent_dim: int, embed_dim: int) -> None:
+        super().__init__()
+        self.W = nn.Parameter(torch.rand(latent_dim + embed_dim, latent_dim))
+
+    def forward(self, z: torch.Tensor, c: torch.Tensor, z_next: torch.Tensor) -> torch.Tensor:
+        return tmi_loss(z, c, z_next, self.W)

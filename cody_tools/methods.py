@@ -1,0 +1,115 @@
+"""Methods as compositions of auxiliary objectives, and the module that computes them."""
+
+from __future__ import annotations
+
+import copy
+import difflib
+from dataclasses import dataclass
+
+import torch
+from torch import nn
+
+from .errors import UsageError
+from .losses import CurlInfoNCE, MultiViewInfoNCE, TemporalInfoNCE, prediction_loss
+from .networks import ActionEncoder, TransitionModel, soft_update
+
+DYNAMICS_OBJECTIVES = frozenset({"mvmi", "tmi", "pred"})
+
+
+@dataclass(frozen=True)
+class MethodSpec:
+    """What a method trains: its auxiliary objectives, and whether it sees pixels."""
+
+    name: str
+    objectives: tuple[str, ...]
+    pixels: bool
+    description: str
+
+    @property
+    def uses_dynamics(self) -> bool:
+        """True when the method has an action encoder and transition model."""
+        return bool(DYNAMICS_OBJECTIVES.intersection(self.objectives))
+
+
+METHODS: dict[str, MethodSpec] = {m.name: m for m in [
+    MethodSpec("cody", ("mvmi", "tmi", "pred"), True, "CoDy: L_MVMI + lambda L_TMI + eta L_pred"),
+    MethodSpec("non-tem", ("mvmi", "pred"), True, "CoDy without L_TMI"),
+    MethodSpec("non-pred", ("mvmi", "tmi"), True, "CoDy without L_pred"),
+    MethodSpec("non-mv", ("tmi", "pred"), True, "CoDy without L_MVMI"),
+    MethodSpec("curl", ("curl",), True, "CURL: InfoNCE between two views of one observation"),
+    MethodSpec("pixel-sac", (), True, "SAC from pixels, no auxiliary loss"),
+    MethodSpec("state-sac", (), False, "SAC on the proprioceptive state, no encoder"),
+]}
+
+
+def get_method(name: str) -> MethodSpec:
+    """Look a method up by name; an unknown name raises UsageError listing the known ones."""
+    if name in METHODS:
+        return METHODS[name]
+    close = difflib.get_close_matches(name, list(METHODS), n=1)
+    hint = f"; did you mean '{close[0]}'?" if close else ""
+    raise UsageError(f"unknown method '{name}'{hint} known methods: {', '.join(METHODS)}")
+
+
+class Dynamics(nn.Module):
+    """Action encoder psi, online transition model g and its EMA target g'."""
+
+    def __init__(self, latent_dim: int, action_dim: int, embed_dim: int, action_hidden: int,
+                 transition_hidden: int, layernorm: bool) -> None:
+        super().__init__()
+        self.action_encoder = ActionEncoder(action_dim, embed_dim, action_hidden, layernorm)
+        self.transition = TransitionModel(latent_dim, embed_dim, transition_hidden, layernorm)
+        self.transition_target = copy.deepcopy(self.transition).requires_grad_(False)
+
+
+class AuxiliaryModel(nn.Module):
+    """Computes a method's weighted auxiliary losses from already-encoded latents.
+
+    The caller encodes each batch once: ``z1`` (online encoder, first view), ``z2``
+    (target encoder, second view), ``z_next`` (target encoder, next observation).
+    """
+
+    def __init__(self, spec: MethodSpec, weights: dict[str, float], latent_dim: int,
+                 action_dim: int, embed_dim: int, action_hidden: int, transition_hidden: int,
+                 layernorm: bool) -> None:
+        super().__init__()
+        self.objectives = spec.objectives
+        self.weights = {k: float(weights[k]) for k in spec.objectives}
+        self.dynamics = (Dynamics(latent_dim, action_dim, embed_dim, action_hidden,
+                                  transition_hidden, layernorm) if spec.uses_dynamics else None)
+        self.heads = nn.ModuleDict()
+        if "tmi" in spec.objectives:
+            self.heads["tmi"] = TemporalInfoNCE(latent_dim, embed_dim)
+        if "mvmi" in spec.objectives:
+            self.heads["mvmi"] = MultiViewInfoNCE(latent_dim)
+        if "curl" in spec.objectives:
+            self.heads["curl"] = CurlInfoNCE(latent_dim)
+
+    def online_parameters(self) -> list[nn.Parameter]:
+        """Every trainable parameter (targets excluded)."""
+        return [p for p in self.parameters() if p.requires_grad]
+
+    def forward(self, z1: torch.Tensor, z2: torch.Tensor, z_next: torch.Tensor,
+                action: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Returns (weighted total, per-objective unweighted losses)."""
+        losses: dict[str, torch.Tensor] = {}
+        if self.dynamics is not None:
+            c = self.dynamics.action_encoder(action)
+            zhat1 = self.dynamics.transition(z1, c)
+            if "tmi" in self.objectives:
+                losses["tmi"] = self.heads["tmi"](z1, c, z_next)
+            if "mvmi" in self.objectives:
+                with torch.no_grad():
+                    zhat2 = self.dynamics.transition_target(z2, c)
+                losses["mvmi"] = self.heads["mvmi"](zhat1, zhat2)
+            if "pred" in self.objectives:
+                losses["pred"] = prediction_loss(zhat1, z_next)
+        if "curl" in self.objectives:
+            losses["curl"] = self.heads["curl"](z1, z2)
+        total = sum(self.weights[k] * v for k, v in losses.items())
+        return total, losses
+
+    def update_targets(self, tau: float) -> None:
+        """EMA step of the target transition model."""
+        if self.dynamics is not None:
+            soft_update(self.dynamics.transition_target, self.dynamics.transition, tau)

@@ -1,0 +1,335 @@
+"""Frame-once replay buffer.
+
+Each environment step's ``item`` (a frame for pixels, a state vector otherwise)
+is written once into a ring. Stacks of ``frame_stack`` items are assembled at
+sampling time and never cross an episode start: at an episode's first steps
+the first item is repeated, exactly like the environment's frame stack.
+
+Indices are *absolute* write positions ``a`` (slot ``a % R``). A transition is
+named by the absolute index of its next item; the items present are
+``[max(0, n - R), n)`` where ``n`` counts all writes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import torch
+
+__all__ = ["Batch", "ReplayBuffer"]
+
+
+@dataclass
+class Batch:
+    """A batch of transitions as torch tensors.
+
+    Attributes:
+        obs: uint8 ``(B, k*C, H, W)`` (pixels) or float32 ``(B, k*D)`` (state).
+        action: float32 ``(B, A)``.
+        reward: float32 ``(B, 1)``.
+        discount: float32 ``(B, 1)``.
+        next_obs: Like ``obs``, one step later.
+    """
+
+    obs: torch.Tensor
+    action: torch.Tensor
+    reward: torch.Tensor
+    discount: torch.Tensor
+    next_obs: torch.Tensor
+
+
+def _check_min(name: str, value: int, minimum: int) -> None:
+    if int(value) != value or value < minimum:
+        raise ValueError(f"{name} must be an integer >= {minimum}, got {value!r}")
+
+
+def _ring_size(capacity: int, frame_stack: int) -> int:
+    # Slack: ~1% for episodes' first items (not transitions) plus one stack.
+    return capacity + capacity // 100 + frame_stack + 1
+
+
+class ReplayBuffer:
+    """Ring buffer that stores each step's item once and stacks on sampling.
+
+    Typical use::
+
+        buf.start_episode(step.item)             # after env.reset()
+        buf.add(action, step.reward, step.discount, step.item)  # after env.step()
+        batch = buf.sample(256)
+    """
+
+    def __init__(
+        self,
+        capacity: int,
+        item_shape: tuple[int, ...],
+        item_dtype: Any,
+        action_dim: int,
+        frame_stack: int,
+        *,
+        device: str | torch.device = "cpu",
+        seed: int = 0,
+    ) -> None:
+        """Allocate the ring (``np.empty``: untouched pages cost no memory).
+
+        Args:
+            capacity: Nominal number of transitions kept, >= 1.
+            item_shape: Shape of one item, e.g. ``(3, 84, 84)`` or ``(D,)``.
+            item_dtype: Item dtype, e.g. ``np.uint8`` or ``np.float32``.
+            action_dim: Action dimensions, >= 1.
+            frame_stack: Items per observation ``k``, >= 1.
+            device: Torch device that sampled batches are moved to.
+            seed: Seed of the buffer's own numpy Generator (sampling).
+
+        Raises:
+            ValueError: For an out-of-range argument.
+        """
+        _check_min("capacity", capacity, 1)
+        _check_min("frame_stack", frame_stack, 1)
+        _check_min("action_dim", action_dim, 1)
+        self._capacity = int(capacity)
+        self._item_shape = tuple(int(d) for d in item_shape)
+        if not self._item_shape or min(self._item_shape) < 1:
+            raise ValueError(f"item_shape must be non-empty and positive, got {item_shape!r}")
+        self._item_dtype = np.dtype(item_dtype)
+        self._action_dim = int(action_dim)
+        self._k = int(frame_stack)
+        self._device = torch.device(device)
+        self._rng = np.random.default_rng(seed)
+
+        r = _ring_size(self._capacity, self._k)
+        self._r = r
+        self._items = np.empty((r, *self._item_shape), dtype=self._item_dtype)
+        self._step = np.empty((r,), dtype=np.int32)
+        self._action = np.empty((r, self._action_dim), dtype=np.float32)
+        self._reward = np.empty((r,), dtype=np.float32)
+        self._discount = np.empty((r,), dtype=np.float32)
+
+        self._n = 0  # absolute write counter
+        self._first = 0  # oldest absolute index ever held (> 0 only after a load)
+        self._episode_step = -1  # step in episode of the last write; -1: no episode
+        self._starts = 0  # episode-first items among those present
+
+    # ---- sizes ------------------------------------------------------------
+
+    @staticmethod
+    def estimate_nbytes(
+        capacity: int,
+        item_shape: tuple[int, ...],
+        item_dtype: Any,
+        action_dim: int,
+        frame_stack: int,
+    ) -> int:
+        """Bytes a buffer with these settings allocates, without allocating it."""
+        r = _ring_size(int(capacity), int(frame_stack))
+        item = int(np.prod(item_shape)) * np.dtype(item_dtype).itemsize
+        per_slot = item + 4 + 4 * int(action_dim) + 4 + 4  # + step, action, reward, discount
+        return r * per_slot
+
+    @property
+    def nbytes(self) -> int:
+        """Total bytes of all allocated arrays."""
+        return self.estimate_nbytes(
+            self._capacity, self._item_shape, self._item_dtype, self._action_dim, self._k
+        )
+
+    @property
+    def capacity(self) -> int:
+        """Nominal number of transitions kept."""
+        return self._capacity
+
+    @property
+    def frame_stack(self) -> int:
+        """Items per observation."""
+        return self._k
+
+    @property
+    def device(self) -> torch.device:
+        """Device of sampled batches."""
+        return self._device
+
+    def _lo(self) -> int:
+        """Absolute index of the oldest item present."""
+        return max(self._first, self._n - self._r)
+
+    def __len__(self) -> int:
+        """Number of valid (sampleable) transitions."""
+        lo = self._lo()
+        count = self._n - lo - self._starts
+        # Only items among the first k present can miss a needed predecessor.
+        head = np.arange(lo, min(lo + self._k, self._n))
+        steps = self._step[head % self._r]
+        count -= int(np.count_nonzero((steps >= 1) & (head - np.minimum(self._k, steps) < lo)))
+        return count
+
+    # ---- writing ----------------------------------------------------------
+
+    def start_episode(self, item: np.ndarray) -> None:
+        """Store the first item of an episode (the observation after reset).
+
+        Args:
+            item: Array of ``item_shape``.
+        """
+        self._write(item, np.zeros(self._action_dim, np.float32), 0.0, 1.0, step=0)
+
+    def add(
+        self, action: np.ndarray, reward: float, discount: float, next_item: np.ndarray
+    ) -> None:
+        """Store one transition of the current episode.
+
+        Args:
+            action: The action taken, shape ``(action_dim,)``.
+            reward: Reward received.
+            discount: Discount of the next state (1.0 unless terminal).
+            next_item: Item observed after the action.
+
+        Raises:
+            RuntimeError: If no episode was started.
+        """
+        if self._episode_step < 0:
+            raise RuntimeError("call start_episode() before add()")
+        self._write(next_item, action, reward, discount, step=self._episode_step + 1)
+
+    def _write(
+        self, item: np.ndarray, action: np.ndarray, reward: float, discount: float, *, step: int
+    ) -> None:
+        item = np.asarray(item)
+        if item.shape != self._item_shape:
+            raise ValueError(f"item must have shape {self._item_shape}, got {item.shape}")
+        action = np.asarray(action, dtype=np.float32).reshape(-1)
+        if action.shape != (self._action_dim,):
+            raise ValueError(f"action must have {self._action_dim} values, got {action.size}")
+        slot = self._n % self._r
+        if self._n - self._r >= self._lo() and self._step[slot] == 0:
+            self._starts -= 1  # evicting an episode start
+        self._items[slot] = item
+        self._step[slot] = step
+        self._action[slot] = action
+        self._reward[slot] = reward
+        self._discount[slot] = discount
+        self._starts += int(step == 0)
+        self._episode_step = step
+        self._n += 1
+
+    # ---- sampling ---------------------------------------------------------
+
+    def _valid(self, a: np.ndarray) -> np.ndarray:
+        steps = self._step[a % self._r]
+        return (steps >= 1) & (a - np.minimum(self._k, steps) >= self._lo())
+
+    def _draw(self, batch_size: int) -> np.ndarray:
+        """Absolute indices of ``batch_size`` valid transitions, uniform, iid."""
+        lo, n = self._lo(), self._n
+        valid = len(self)
+        if valid == 0:
+            raise ValueError("cannot sample from a replay buffer with no transitions")
+        # Oversample by the inverse acceptance rate so one round usually suffices.
+        draws = min(int(np.ceil(batch_size * (n - lo) / valid * 1.1)) + 8, 1 << 20)
+        chosen: list[np.ndarray] = []
+        have = 0
+        while have < batch_size:
+            cand = self._rng.integers(lo, n, size=draws)
+            cand = cand[self._valid(cand)]
+            chosen.append(cand)
+            have += cand.size
+        return np.concatenate(chosen)[:batch_size]
+
+    def sample(self, batch_size: int) -> Batch:
+        """Sample transitions uniformly with replacement.
+
+        Args:
+            batch_size: Number of transitions, >= 1.
+
+        Returns:
+            A :class:`Batch` on the buffer's device.
+
+        Raises:
+            ValueError: If ``batch_size < 1`` or the buffer holds no transition.
+        """
+        _check_min("batch_size", batch_size, 1)
+        a = self._draw(int(batch_size))
+        k = self._k
+        # Items a-k .. a, clamped to the episode start a - step[a]: obs = [:k], next = [1:].
+        start = a - self._step[a % self._r]
+        seq = np.maximum(a[:, None] + np.arange(-k, 1), start[:, None]) % self._r
+        items = self._items[seq]  # (B, k+1, *item_shape)
+        b = a.size
+        flat = (b, k * self._item_shape[0], *self._item_shape[1:])
+        slot = a % self._r
+        return Batch(
+            obs=self._to_torch(np.ascontiguousarray(items[:, :k]).reshape(flat)),
+            action=self._to_torch(self._action[slot]),
+            reward=self._to_torch(self._reward[slot][:, None]),
+            discount=self._to_torch(self._discount[slot][:, None]),
+            next_obs=self._to_torch(np.ascontiguousarray(items[:, 1:]).reshape(flat)),
+        )
+
+    def _to_torch(self, array: np.ndarray) -> torch.Tensor:
+        tensor = torch.from_numpy(array)
+        if self._device.type == "cuda":
+            return tensor.pin_memory().to(self._device, non_blocking=True)
+        return tensor.to(self._device)
+
+    # ---- checkpointing ----------------------------------------------------
+
+    def state_dict(self) -> dict[str, Any]:
+        """The filled part of the buffer, oldest first, plus counters and RNG state.
+
+        Returns:
+            Tensors, ints, strings and the numpy Generator's state dict; loadable
+            with ``torch.load(..., weights_only=True)``.
+        """
+        slots = np.arange(self._lo(), self._n) % self._r
+        return {
+            "capacity": self._capacity,
+            "item_shape": list(self._item_shape),
+            "item_dtype": self._item_dtype.str,
+            "action_dim": self._action_dim,
+            "frame_stack": self._k,
+            "n": self._n,
+            "episode_step": self._episode_step,
+            "items": torch.from_numpy(self._items[slots]),
+            "step_in_episode": torch.from_numpy(self._step[slots]),
+            "action": torch.from_numpy(self._action[slots]),
+            "reward": torch.from_numpy(self._reward[slots]),
+            "discount": torch.from_numpy(self._discount[slots]),
+            "rng": self._rng.bit_generator.state,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore a :meth:`state_dict`.
+
+        The saved item shape, dtype, action size and frame stack must match.
+        The capacity may differ; a smaller ring keeps the newest items.
+
+        Args:
+            state: Output of :meth:`state_dict`.
+
+        Raises:
+            ValueError: If the layouts are incompatible.
+        """
+        saved = (
+            tuple(state["item_shape"]),
+            np.dtype(state["item_dtype"]),
+            int(state["action_dim"]),
+            int(state["frame_stack"]),
+        )
+        mine = (self._item_shape, self._item_dtype, self._action_dim, self._k)
+        if saved != mine:
+            raise ValueError(f"incompatible replay state: saved {saved}, buffer {mine}")
+        n = int(state["n"])
+        count = int(state["items"].shape[0])
+        lo = max(n - count, n - self._r, 0)
+        keep = slice(count - (n - lo), count)
+        slots = np.arange(lo, n) % self._r
+        self._items[slots] = state["items"][keep].numpy()
+        self._step[slots] = state["step_in_episode"][keep].numpy()
+        self._action[slots] = state["action"][keep].numpy()
+        self._reward[slots] = state["reward"][keep].numpy()
+        self._discount[slots] = state["discount"][keep].numpy()
+        self._n = n
+        self._first = lo
+        self._episode_step = int(state["episode_step"])
+        self._starts = int(np.count_nonzero(self._step[slots] == 0))
+        self._rng.bit_generator.state = state["rng"]

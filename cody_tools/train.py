@@ -1,0 +1,331 @@
+"""The training loop: collect, update, evaluate, log, checkpoint, snapshot, resume."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import shutil
+import time
+from dataclasses import dataclass, replace
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import torch
+
+from . import __version__
+from .agent import Agent
+from .checkpoints import atomic_write_text, load_snapshot, save_encoder, save_policy, save_snapshot
+from .config import TrainConfig, config_from_dict
+from .device import resolve_device
+from .envs import DMCEnv, TaskSpec, get_task, make_env
+from .errors import UsageError
+from .evaluate import evaluate
+from .methods import MethodSpec, get_method
+from .metrics import MetricAccumulator
+from .progress import StepProgress
+from .replay import ReplayBuffer
+from .seeding import derived_seeds, rng_state, seed_everything, set_rng_state
+
+# fields a resumed run may change; every other field must match the saved config
+RESUMABLE_FIELDS = ("steps", "device", "progress", "tensorboard")
+BASE_TRAIN_COLUMNS = ["step", "episode", "episode_return", "wall_time", "steps_per_s"]
+SAC_METRICS = ["losses/critic", "losses/actor", "losses/alpha", "train/alpha", "train/entropy", "train/q_mean"]
+EVAL_COLUMNS = ["step", "return_mean", "return_std", "episodes", "wall_time"]
+
+
+@dataclass
+class TrainResult:
+    """What a finished run left behind."""
+
+    run_dir: Path
+    env_step: int
+    eval_return: float | None
+    encoder_path: Path
+    policy_path: Path
+
+
+def default_run_dir(cfg: TrainConfig) -> Path:
+    """``checkpoints/<task>-<method>-seed<N>``."""
+    return Path("checkpoints") / f"{get_task(cfg.task).name}-{cfg.method}-seed{cfg.seed}"
+
+
+def resolve_task_settings(cfg: TrainConfig) -> tuple[TaskSpec, MethodSpec, TrainConfig]:
+    """Validate a config and fill the task's action repeat and batch size where they are 0."""
+    task, method = get_task(cfg.task), get_method(cfg.method)
+    positive = ["episode_length", "frame_stack", "replay_capacity", "eval_every", "eval_episodes",
+                "latent_dim", "hidden_dim", "target_update_freq", "actor_update_freq"]
+    for name in positive:
+        if getattr(cfg, name) < 1:
+            raise UsageError(f"{name} must be at least 1, got {getattr(cfg, name)}")
+    for name in ("steps", "init_steps", "action_repeat", "batch_size", "aug_pad"):
+        if getattr(cfg, name) < 0:
+            raise UsageError(f"{name} must be zero or more, got {getattr(cfg, name)}")
+    for name in ("actor_lr", "critic_lr", "encoder_lr", "alpha_lr", "init_temperature"):
+        if not getattr(cfg, name) > 0:
+            raise UsageError(f"{name} must be positive, got {getattr(cfg, name)}")
+    cfg = replace(cfg, task=task.name,
+                  action_repeat=cfg.action_repeat or task.action_repeat,
+                  batch_size=cfg.batch_size or task.batch_size)
+    if cfg.episode_length % cfg.action_repeat:
+        raise UsageError(f"episode_length {cfg.episode_length} is not a multiple of action_repeat "
+                         f"{cfg.action_repeat}")
+    return task, method, cfg
+
+
+class CsvLog:
+    """Append-only CSV with a fixed header, flushed per row."""
+
+    def __init__(self, path: Path, columns: list[str]) -> None:
+        self.path, self.columns = path, columns
+        new = not path.exists() or path.stat().st_size == 0
+        self._file = path.open("a", newline="")
+        self._writer = csv.DictWriter(self._file, fieldnames=columns, extrasaction="ignore")
+        if new:
+            self._writer.writeheader()
+            self._file.flush()
+
+    def write(self, row: dict) -> None:
+        self._writer.writerow({k: row.get(k, "") for k in self.columns})
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def truncate_csv(path: Path, max_step: int) -> None:
+    """Drop rows logged after ``max_step`` (written after the snapshot a run resumes from)."""
+    if not path.exists():
+        return
+    with path.open(newline="") as f:
+        rows = list(csv.reader(f))
+    if not rows:
+        return
+    header, body = rows[0], rows[1:]
+    keep = [r for r in body if r and int(float(r[0])) <= max_step]
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\r\n")
+    writer.writerow(header)
+    writer.writerows(keep)
+    atomic_write_text(path, buf.getvalue())
+
+
+def prepare_run_dir(run_dir: Path, resume: bool, force: bool) -> None:
+    """Apply the run-folder rules: never overwrite without --force, resume needs a snapshot."""
+    if resume and force:
+        raise UsageError("--resume and --force exclude each other")
+    if resume:
+        if not (run_dir / "snapshot.pt").is_file():
+            raise UsageError(f"cannot resume: {run_dir / 'snapshot.pt'} does not exist")
+        return
+    if run_dir.exists() and any(run_dir.iterdir()):
+        if not force:
+            raise UsageError(f"run folder {run_dir} already exists; pass --resume to continue it "
+                             "or --force to replace it")
+        shutil.rmtree(run_dir)
+    run_dir.mkdir(parents=True, exist_ok=True)
+
+
+def check_resume_config(saved: TrainConfig, cfg: TrainConfig) -> TrainConfig:
+    """The saved config, with the fields a resume may change taken from ``cfg``."""
+    for name in saved.to_dict():
+        if name not in RESUMABLE_FIELDS and getattr(saved, name) != getattr(cfg, name):
+            raise UsageError(f"cannot resume with {name}={getattr(cfg, name)!r}: the run was started "
+                             f"with {name}={getattr(saved, name)!r}")
+    return replace(saved, **{n: getattr(cfg, n) for n in RESUMABLE_FIELDS})
+
+
+def load_run_config(run_dir: Path) -> TrainConfig:
+    """The config.json of an existing run folder."""
+    path = Path(run_dir) / "config.json"
+    if not path.is_file():
+        raise UsageError(f"{path} does not exist")
+    return config_from_dict(json.loads(path.read_text()))
+
+
+class Trainer:
+    """Owns one run: environments, replay, agent, logs. Use ``train()`` rather than this directly."""
+
+    def __init__(self, cfg: TrainConfig, run_dir: Path, resume: bool,
+                 callback: Callable[[int], None] | None = None) -> None:
+        self.task, self.method, self.cfg = resolve_task_settings(cfg)
+        self.run_dir, self.callback = run_dir, callback
+        self.device = resolve_device(self.cfg.device)
+        seeds = derived_seeds(self.cfg.seed)
+        seed_everything(self.cfg.seed)
+        env_kw = dict(pixels=self.method.pixels, frame_stack=self.cfg.frame_stack,
+                      image_size=self.cfg.image_size, action_repeat=self.cfg.action_repeat,
+                      episode_length=self.cfg.episode_length)
+        self.env = make_env(self.task, seed=seeds["train_env"], **env_kw)
+        self.eval_env = make_env(self.task, seed=seeds["eval_env"], **env_kw)
+        self.replay = ReplayBuffer(self.cfg.replay_capacity, self.env.item_shape, self.env.item_dtype,
+                                   self.env.action_dim, self.env.frame_stack, device=self.device,
+                                   seed=seeds["replay"])
+        self.agent = Agent(self.cfg, self.env.obs_shape, self.env.action_dim, self.device)
+        self.action_rng = np.random.default_rng(seeds["train_env"])
+        self.env_step, self.episode, self.next_eval, self.wall_offset = 0, 0, 0, 0.0
+        self.last_eval: float | None = None
+        self.last_eval_step = -1
+        if resume:
+            self._restore()
+        self._t0 = time.perf_counter()
+        self._open_logs()
+
+    # files
+    def _train_columns(self) -> list[str]:
+        aux = ["losses/aux_total"] + [f"losses/{o}" for o in self.method.objectives] if self.method.objectives else []
+        return BASE_TRAIN_COLUMNS + SAC_METRICS + aux
+
+    def _open_logs(self) -> None:
+        self.train_log = CsvLog(self.run_dir / "train.csv", self._train_columns())
+        self.eval_log = CsvLog(self.run_dir / "eval.csv", EVAL_COLUMNS)
+        self.tb = None
+        if self.cfg.tensorboard:
+            from torch.utils.tensorboard import SummaryWriter
+            self.tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.env_step + 1 if self.env_step else None)
+
+    def close(self) -> None:
+        self.train_log.close()
+        self.eval_log.close()
+        if self.tb is not None:
+            self.tb.close()
+        self.env.close()
+        self.eval_env.close()
+
+    def wall_time(self) -> float:
+        return self.wall_offset + time.perf_counter() - self._t0
+
+    def _meta(self) -> dict:
+        return {"task": self.task.name, "method": self.method.name, "env_step": self.env_step,
+                "seed": self.cfg.seed, "action_dim": self.env.action_dim, "config": self.cfg.to_dict(),
+                "cody_tools_version": __version__, "torch_version": torch.__version__}
+
+    def save_checkpoints(self) -> None:
+        """encoder.pt, policy.pt and snapshot.pt, each written atomically."""
+        agent, meta = self.agent, self._meta()
+        extras = {}
+        if agent.aux is not None and agent.aux.dynamics is not None:
+            extras = {"action_encoder": agent.aux.dynamics.action_encoder.state_dict(),
+                      "transition": agent.aux.dynamics.transition.state_dict()}
+        save_encoder(self.run_dir / "encoder.pt", agent.encoder, meta, extras)
+        save_policy(self.run_dir / "policy.pt", agent.encoder, agent.actor, meta)
+        save_snapshot(self.run_dir / "snapshot.pt", {
+            "config": self.cfg.to_dict(), "env_step": self.env_step, "episode": self.episode,
+            "next_eval": self.next_eval, "wall_time": self.wall_time(), "last_eval": self.last_eval,
+            "last_eval_step": self.last_eval_step,
+            "agent": agent.state_dict(), "replay": self.replay.state_dict(), "rng": rng_state(),
+            "action_rng": self.action_rng.bit_generator.state,
+            "env_rng": {"train": self.env.random_state(), "eval": self.eval_env.random_state()},
+        })
+
+    def _restore(self) -> None:
+        snap = load_snapshot(self.run_dir / "snapshot.pt")
+        self.agent.load_state_dict(snap["agent"])
+        self.replay.load_state_dict(snap["replay"])
+        set_rng_state(snap["rng"])
+        self.action_rng.bit_generator.state = snap["action_rng"]
+        self.env.set_random_state(snap["env_rng"]["train"])
+        self.eval_env.set_random_state(snap["env_rng"]["eval"])
+        self.env_step, self.episode = int(snap["env_step"]), int(snap["episode"])
+        self.next_eval, self.wall_offset = int(snap["next_eval"]), float(snap["wall_time"])
+        self.last_eval, self.last_eval_step = snap["last_eval"], int(snap["last_eval_step"])
+        for name in ("train.csv", "eval.csv"):
+            truncate_csv(self.run_dir / name, self.env_step)
+
+    # loop
+    def _evaluate(self) -> None:
+        mean, std = evaluate(self.eval_env, lambda o: self.agent.act(o, deterministic=True),
+                             self.cfg.eval_episodes)
+        self.last_eval, self.last_eval_step = mean, self.env_step
+        row = {"step": self.env_step, "return_mean": mean, "return_std": std,
+               "episodes": self.cfg.eval_episodes, "wall_time": round(self.wall_time(), 3)}
+        self.eval_log.write(row)
+        if self.tb is not None:
+            self.tb.add_scalar("eval/return_mean", mean, self.env_step)
+        self.save_checkpoints()
+
+    def _end_episode(self, ep_return: float, acc: MetricAccumulator, ep_t0: float, ep_steps: int) -> None:
+        metrics = acc.summary()
+        rate = ep_steps / max(time.perf_counter() - ep_t0, 1e-9)
+        row = {"step": self.env_step, "episode": self.episode, "episode_return": ep_return,
+               "wall_time": round(self.wall_time(), 3), "steps_per_s": round(rate, 2), **metrics}
+        self.train_log.write(row)
+        if self.tb is not None:
+            self.tb.add_scalar("charts/episode_return", ep_return, self.env_step)
+            self.tb.add_scalar("charts/steps_per_s", rate, self.env_step)
+            for name, value in metrics.items():
+                self.tb.add_scalar(name, value, self.env_step)
+        self.episode += 1
+
+    def _act(self, obs: np.ndarray) -> np.ndarray:
+        if self.env_step < self.cfg.init_steps:
+            return self.action_rng.uniform(self.env.action_low, self.env.action_high).astype(np.float32)
+        return self.agent.act(obs).astype(np.float32)
+
+    def run(self) -> TrainResult:
+        cfg, acc = self.cfg, MetricAccumulator()
+        with StepProgress(cfg.steps, self.env_step, f"{self.task.name} {self.method.name}",
+                          cfg.progress) as bar:
+            if self.env_step >= self.next_eval:
+                self._evaluate()
+                self.next_eval += cfg.eval_every
+            step = self.env.reset()
+            self.replay.start_episode(step.item)
+            ep_return, ep_t0, ep_start = 0.0, time.perf_counter(), self.env_step
+            while self.env_step < cfg.steps:
+                action = self._act(step.obs)
+                step = self.env.step(action)
+                self.env_step += self.env.action_repeat
+                ep_return += step.reward
+                self.replay.add(action, step.reward, step.discount, step.item)
+                if self.env_step >= cfg.init_steps:
+                    acc.add(self.agent.update(self.replay.sample(cfg.batch_size)), self.env_step)
+                if step.last:
+                    self._end_episode(ep_return, acc, ep_t0, self.env_step - ep_start)
+                    step = self.env.reset()
+                    self.replay.start_episode(step.item)
+                    ep_return, ep_t0, ep_start = 0.0, time.perf_counter(), self.env_step
+                if self.env_step >= self.next_eval:
+                    acc.check_finite()
+                    self._evaluate()
+                    self.next_eval += cfg.eval_every
+                bar.update(self.env_step, self.last_eval)
+                if self.callback is not None:
+                    self.callback(self.env_step)
+            acc.check_finite()
+            if self.last_eval_step != self.env_step:
+                self._evaluate()
+            bar.update(self.env_step, self.last_eval)
+        return TrainResult(self.run_dir, self.env_step, self.last_eval,
+                           self.run_dir / "encoder.pt", self.run_dir / "policy.pt")
+
+
+def train(cfg: TrainConfig, run_dir: str | Path | None = None, *, resume: bool = False,
+          force: bool = False, callback: Callable[[int], None] | None = None) -> TrainResult:
+    """Train one agent and write its run folder.
+
+    Args:
+        cfg: the run's config (``make_config``).
+        run_dir: output folder; default ``checkpoints/<task>-<method>-seed<N>``.
+        resume: continue from the folder's ``snapshot.pt``; only ``steps``, ``device``,
+            ``progress`` and ``tensorboard`` may differ from the saved config.
+        force: delete an existing folder first. Without resume or force an existing
+            folder is an error.
+        callback: called with the env step after every agent step (tests use it to interrupt).
+
+    Raises:
+        UsageError: bad config, or a clash with the run folder.
+        NonFiniteLossError: a loss became NaN or infinite.
+    """
+    _, _, resolved = resolve_task_settings(cfg)
+    run_dir = Path(run_dir) if run_dir is not None else default_run_dir(resolved)
+    prepare_run_dir(run_dir, resume, force)
+    if resume:
+        resolved = check_resume_config(load_run_config(run_dir), resolved)
+    atomic_write_text(run_dir / "config.json", resolved.to_json() + "\n")
+    trainer = Trainer(resolved, run_dir, resume, callback)
+    try:
+        return trainer.run()
+    finally:
+        trainer.close()
