@@ -51,6 +51,15 @@ def atomic_write_text(path: str | os.PathLike, text: str) -> None:
 
 
 # reading
+def _load_failure_reason(exc: Exception) -> str:
+    """The informative line of a torch.load failure (e.g. the unsupported global it met)."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    for ln in lines:
+        if "Unsupported global" in ln or "WeightsUnpickler error" in ln:
+            return ln[:200]
+    return (lines[0] if lines else type(exc).__name__)[:200]
+
+
 def read_checkpoint(path: str | os.PathLike, expected_format: str) -> dict:
     """Load a cody checkpoint safely and check its format name and version.
 
@@ -64,8 +73,8 @@ def read_checkpoint(path: str | os.PathLike, expected_format: str) -> dict:
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # the safe unpickler refuses anything but tensors and plain data
-        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        raise CheckpointError(f"{path}: refused to load: not a plain-tensor checkpoint ({reason[:200]})") from None
+        raise CheckpointError(f"{path}: refused to load: not a plain-tensor checkpoint "
+                              f"({_load_failure_reason(exc)})") from None
     if not isinstance(data, dict) or "format" not in data:
         raise CheckpointError(f"{path}: not a cody_tools checkpoint (no 'format' field)")
     if data["format"] != expected_format:

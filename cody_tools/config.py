@@ -130,3 +130,12 @@ def make_config(preset: str = "paper", **overrides: Any) -> TrainConfig:
 def config_from_dict(data: dict[str, Any]) -> TrainConfig:
     """Rebuild a config saved by ``to_dict`` (unknown keys from other versions are dropped)."""
     return TrainConfig(**{k: v for k, v in data.items() if k in FIELD_NAMES})
+
+
+def config_markdown() -> str:
+    """The table of every config field for docs/training.md, grouped as in the dataclass."""
+    lines = ["| field | CLI option | type | default | meaning |", "|---|---|---|---|---|"]
+    for name, tname, default, group, help_text in field_docs():
+        option = "--" + name.replace("_", "-")
+        lines.append(f"| `{name}` | `{option}` | {tname} | `{default}` | {help_text} |")
+    return "\n".join(lines)

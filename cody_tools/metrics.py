@@ -33,11 +33,11 @@ class MetricAccumulator:
                                                 self._first_bad[name])
 
     def check_finite(self) -> None:
-        """Raise NonFiniteLossError naming the first non-finite metric and its step."""
+        """Raise NonFiniteLossError naming the metrics that first went non-finite, and the step."""
         found = [(int(s), n) for n, s in self._first_bad.items() if int(s) >= 0]
         if found:
-            step, name = min(found)
-            raise NonFiniteLossError(name, step)
+            step = min(s for s, _ in found)
+            raise NonFiniteLossError(", ".join(sorted(n for s, n in found if s == step)), step)
 
     def summary(self) -> dict[str, float]:
         """Means since the last reset (syncs with the device once), then resets."""

@@ -20,7 +20,7 @@ from .checkpoints import atomic_write_text, load_snapshot, save_encoder, save_po
 from .config import TrainConfig, config_from_dict
 from .device import resolve_device
 from .envs import DMCEnv, TaskSpec, get_task, make_env
-from .errors import UsageError
+from .errors import NonFiniteLossError, UsageError
 from .evaluate import evaluate
 from .methods import MethodSpec, get_method
 from .metrics import MetricAccumulator
@@ -199,7 +199,7 @@ class Trainer:
     def _meta(self) -> dict:
         return {"task": self.task.name, "method": self.method.name, "env_step": self.env_step,
                 "seed": self.cfg.seed, "action_dim": self.env.action_dim, "config": self.cfg.to_dict(),
-                "cody_tools_version": __version__, "torch_version": torch.__version__}
+                "cody_tools_version": __version__, "torch_version": str(torch.__version__)}
 
     def save_checkpoints(self) -> None:
         """encoder.pt, policy.pt and snapshot.pt, each written atomically."""
@@ -243,6 +243,8 @@ class Trainer:
         self.eval_log.write(row)
         if self.tb is not None:
             self.tb.add_scalar("eval/return_mean", mean, self.env_step)
+        while self.next_eval <= self.env_step:
+            self.next_eval += self.cfg.eval_every
         self.save_checkpoints()
 
     def _end_episode(self, ep_return: float, acc: MetricAccumulator, ep_t0: float, ep_steps: int) -> None:
@@ -261,15 +263,20 @@ class Trainer:
     def _act(self, obs: np.ndarray) -> np.ndarray:
         if self.env_step < self.cfg.init_steps:
             return self.action_rng.uniform(self.env.action_low, self.env.action_high).astype(np.float32)
-        return self.agent.act(obs).astype(np.float32)
+        action = self.agent.act(obs).astype(np.float32)
+        if not np.isfinite(action).all():
+            # a NaN in the networks shows here first: name the loss that caused it
+            self.metrics.check_finite()
+            raise NonFiniteLossError("policy action", self.env_step)
+        return action
 
     def run(self) -> TrainResult:
-        cfg, acc = self.cfg, MetricAccumulator()
+        cfg = self.cfg
+        acc = self.metrics = MetricAccumulator()
         with StepProgress(cfg.steps, self.env_step, f"{self.task.name} {self.method.name}",
                           cfg.progress) as bar:
             if self.env_step >= self.next_eval:
                 self._evaluate()
-                self.next_eval += cfg.eval_every
             step = self.env.reset()
             self.replay.start_episode(step.item)
             ep_return, ep_t0, ep_start = 0.0, time.perf_counter(), self.env_step
@@ -289,7 +296,6 @@ class Trainer:
                 if self.env_step >= self.next_eval:
                     acc.check_finite()
                     self._evaluate()
-                    self.next_eval += cfg.eval_every
                 bar.update(self.env_step, self.last_eval)
                 if self.callback is not None:
                     self.callback(self.env_step)

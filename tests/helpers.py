@@ -1,0 +1,17 @@
+"""Tiny configs shared by the end-to-end tests."""
+
+from __future__ import annotations
+
+from cody_tools.config import TrainConfig, make_config
+
+TINY_NETS = dict(hidden_dim=32, num_filters=8, latent_dim=16, action_hidden_dim=16,
+                 transition_hidden_dim=32, action_embed_dim=8)
+
+
+def tiny_config(method: str = "cody", **overrides) -> TrainConfig:
+    """cartpole-swingup, episodes of 80 env steps (10 agent steps), an eval every 2 episodes."""
+    values = dict(task="cartpole-swingup", method=method, seed=3, steps=320, episode_length=80,
+                  init_steps=40, eval_every=160, eval_episodes=1, batch_size=8,
+                  replay_capacity=1000, progress=False, **TINY_NETS)
+    values.update(overrides)
+    return make_config("paper", **values)

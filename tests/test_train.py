@@ -1,0 +1,169 @@
+"""End-to-end training runs on tiny budgets: files, resume, run-folder rules, NaN stop."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+import torch
+
+import cody_tools
+from cody_tools import CheckpointError, NonFiniteLossError, UsageError, load_encoder, load_policy, train
+from cody_tools.checkpoints import load_snapshot
+from cody_tools.methods import METHODS
+from helpers import tiny_config
+
+RUN_FILES = ["config.json", "train.csv", "eval.csv", "encoder.pt", "policy.pt", "snapshot.pt"]
+
+
+def read_rows(path: Path) -> list[dict]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("method", sorted(METHODS))
+def test_smoke_run_writes_every_file(method, tmp_path):
+    result = train(tiny_config(method, steps=160), tmp_path / "run")
+    run = result.run_dir
+    for name in RUN_FILES:
+        assert (run / name).is_file(), name
+    assert list((run / "tb").glob("events.out.tfevents.*"))
+    assert result.env_step == 160
+    # two episodes of 80 env steps, evaluations at 0 and 160
+    assert [int(r["step"]) for r in read_rows(run / "train.csv")] == [80, 160]
+    evals = read_rows(run / "eval.csv")
+    assert [int(r["step"]) for r in evals] == [0, 160]
+    assert float(evals[-1]["return_mean"]) == pytest.approx(result.eval_return)
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["method"] == method and cfg["action_repeat"] == 8 and cfg["batch_size"] == 8
+    enc = load_encoder(run / "encoder.pt")
+    assert enc.meta["task"] == "cartpole-swingup" and enc.meta["method"] == method
+    assert enc.meta["env_step"] == 160
+    if METHODS[method].pixels:
+        obs = torch.randint(0, 256, (3, 9, 84, 84), dtype=torch.uint8)
+        assert enc.encode(obs).shape == (3, 16)
+        assert enc.meta["arch"]["type"] == "pixel"
+    else:
+        assert enc.meta["arch"]["type"] == "identity"
+    assert ("transition" in enc.meta["extras"]) == METHODS[method].uses_dynamics
+    policy = load_policy(run / "policy.pt")
+    assert policy.meta["env_step"] == 160
+
+
+def test_losses_are_logged_after_updates_start(tmp_path):
+    run = train(tiny_config("cody", steps=160), tmp_path / "run").run_dir
+    rows = read_rows(run / "train.csv")
+    # the first episode (env steps 0-80) overlaps the 40 random steps, then updates run
+    for name in ["losses/critic", "losses/mvmi", "losses/tmi", "losses/pred", "losses/aux_total"]:
+        assert all(r[name] != "" and abs(float(r[name])) < float("inf") for r in rows), name
+
+
+class Interrupt(Exception):
+    pass
+
+
+def interrupt_at(step: int):
+    def callback(env_step: int) -> None:
+        if env_step >= step:
+            raise Interrupt
+    return callback
+
+
+def test_resume_after_interruption_has_no_duplicate_rows(tmp_path):
+    run = tmp_path / "run"
+    cfg = tiny_config("cody", steps=320)
+    with pytest.raises(Interrupt):
+        train(cfg, run, callback=interrupt_at(240))
+    # the episode ending at 240 was logged after the last snapshot (160)
+    assert [int(r["step"]) for r in read_rows(run / "train.csv")] == [80, 160, 240]
+    snap = load_snapshot(run / "snapshot.pt")
+    assert snap["env_step"] == 160
+    saved_replay_n = snap["replay"]["n"] if "n" in snap["replay"] else None
+    result = train(cfg, run, resume=True)
+    assert result.env_step == 320
+    assert [int(r["step"]) for r in read_rows(run / "train.csv")] == [80, 160, 240, 320]
+    assert [int(r["step"]) for r in read_rows(run / "eval.csv")] == [0, 160, 320]
+    episodes = [int(r["episode"]) for r in read_rows(run / "train.csv")]
+    assert episodes == sorted(set(episodes))
+    final = load_snapshot(run / "snapshot.pt")
+    assert final["env_step"] == 320 and final["agent"]["num_updates"] > snap["agent"]["num_updates"]
+    if saved_replay_n is not None:
+        assert final["replay"]["n"] > saved_replay_n
+
+
+def test_resume_restores_replay_and_agent(tmp_path):
+    run = tmp_path / "run"
+    cfg = tiny_config("curl", steps=160)
+    train(cfg, run)
+    snap = load_snapshot(run / "snapshot.pt")
+    from cody_tools.train import Trainer
+    trainer = Trainer(cfg, run, resume=True)
+    try:
+        assert trainer.env_step == 160
+        assert len(trainer.replay) == 20  # 160 env steps / action repeat 8
+        restored = trainer.agent.state_dict()["modules"]["encoder"]
+        for k, v in snap["agent"]["modules"]["encoder"].items():
+            assert torch.equal(restored[k], v)
+    finally:
+        trainer.close()
+
+
+def test_existing_run_folder_is_never_overwritten(tmp_path):
+    run = tmp_path / "run"
+    train(tiny_config("pixel-sac", steps=80), run)
+    before = (run / "encoder.pt").read_bytes()
+    with pytest.raises(UsageError, match="already exists"):
+        train(tiny_config("pixel-sac", steps=80), run)
+    assert (run / "encoder.pt").read_bytes() == before
+    train(tiny_config("pixel-sac", steps=80, seed=4), run, force=True)
+    assert json.loads((run / "config.json").read_text())["seed"] == 4
+
+
+def test_resume_needs_a_snapshot_and_the_same_config(tmp_path):
+    with pytest.raises(UsageError, match="snapshot.pt"):
+        train(tiny_config(), tmp_path / "missing", resume=True)
+    run = tmp_path / "run"
+    train(tiny_config("pixel-sac", steps=80), run)
+    with pytest.raises(UsageError, match="method"):
+        train(tiny_config("cody", steps=160), run, resume=True)
+
+
+def test_non_finite_loss_stops_with_its_name_and_step(tmp_path, monkeypatch):
+    import cody_tools.methods as methods
+
+    real = methods.prediction_loss
+    calls = {"n": 0}
+
+    def poisoned(zhat, z_next):
+        calls["n"] += 1
+        loss = real(zhat, z_next)
+        return loss * float("nan") if calls["n"] >= 3 else loss
+
+    monkeypatch.setattr(methods, "prediction_loss", poisoned)
+    run = tmp_path / "run"
+    with pytest.raises(NonFiniteLossError) as info:
+        train(tiny_config("cody", steps=320), run)
+    # updates start at env step 40 (after the random steps): the 3rd is at 40 + 2 * 8
+    assert info.value.step == 56
+    assert "losses/pred" in info.value.loss
+    assert "non-finite" in str(info.value) and "56" in str(info.value)
+    # the checkpoint of the step-0 evaluation is intact
+    assert load_encoder(run / "encoder.pt").meta["env_step"] == 0
+
+
+def test_bad_config_values_are_usage_errors(tmp_path):
+    with pytest.raises(UsageError, match="steps must be zero or more, got -5"):
+        train(tiny_config(steps=-5), tmp_path / "a")
+    with pytest.raises(UsageError, match="unknown method 'cdy'"):
+        train(tiny_config("cdy"), tmp_path / "b")
+    with pytest.raises(ValueError, match="walker-wlak"):
+        train(tiny_config(task="walker-wlak"), tmp_path / "c")
+    assert not (tmp_path / "a").exists()
+
+
+def test_public_api_is_exported():
+    for name in ["train", "make_config", "load_encoder", "load_policy", "CheckpointError"]:
+        assert hasattr(cody_tools, name)
+    assert issubclass(CheckpointError, ValueError)
