@@ -172,6 +172,11 @@ def test_targets_follow_ema(method):
     # distinct taus so a swapped coefficient shows up
     agent = make_agent(method, target_update_freq=1, critic_tau=0.01, encoder_tau=0.05, transition_tau=0.2)
     taus = {"encoder": 0.05, "critic": 0.01, "transition": 0.2}
+    # move targets away from their online nets, so the EMA step is large against float tolerance
+    g = torch.Generator().manual_seed(1)
+    with torch.no_grad():
+        for p in target_params(agent):
+            p.add_(0.1 * torch.randn(p.shape, generator=g))
     old = {name: snap(t) for name, t, _ in target_pairs(agent)}
     agent.update(make_batch(method))
     for name, target, online in target_pairs(agent):
@@ -181,6 +186,7 @@ def test_targets_follow_ema(method):
             torch.testing.assert_close(p.detach(), expected, msg=f"{name}.{k}")
         if METHODS[method].pixels or name != "encoder":
             assert not same(snap(target), old[name]), f"{name} target should have moved"
+            assert not same(snap(target), snap(online)), f"{name} target is not a copy"
 
 
 # gradient scaling ----------------------------------------------------------------------------------
