@@ -51,10 +51,11 @@ class Agent:
     """SAC (SAC-AE flavour) with the encoder trained by the critic and the method's auxiliary loss.
 
     Every parameter belongs to exactly one optimiser. The encoder sits in the critic's
-    optimiser; the auxiliary loss reaches it through a gradient scaled by
-    ``encoder_lr / critic_lr``, so one Adam step applies rho_c to the critic gradient and
-    (to first order) rho_e to the auxiliary gradient, as the paper's algorithm does in two
-    steps, without stepping any parameter twice.
+    optimiser and takes one Adam step per update on the sum of the critic gradient and the
+    auxiliary gradient, the latter scaled by ``encoder_lr / critic_lr``. For plain gradient
+    descent that is the paper's two steps (rho_c on L_Q, rho_e on L_aux) in one; Adam
+    normalises the sum, so the scale sets the auxiliary gradient's weight relative to the
+    critic's rather than an absolute step size (see docs/training.md).
     """
 
     def __init__(self, cfg: TrainConfig, obs_shape: tuple[int, ...], action_dim: int,
@@ -226,5 +227,6 @@ class Agent:
         with torch.no_grad():
             self.log_alpha.copy_(state["log_alpha"])
         for n, o in self.optimizers.items():
-            o.load_state_dict(state["optimizers"][n])
+            # deep copy: Optimizer.load_state_dict would share the source's moment tensors
+            o.load_state_dict(copy.deepcopy(state["optimizers"][n]))
         self.num_updates = int(state["num_updates"])

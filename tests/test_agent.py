@@ -11,6 +11,7 @@ import torch
 from cody_tools.agent import Agent, scale_grad
 from cody_tools.augment import random_shift
 from cody_tools.config import make_config
+from cody_tools.losses import curl_loss, mvmi_loss, prediction_loss, tmi_loss
 from cody_tools.methods import METHODS
 from cody_tools.networks import Actor
 from cody_tools.replay import Batch
@@ -248,6 +249,35 @@ def test_aux_total_is_weighted_sum(method):
     torch.testing.assert_close(m["losses/aux_total"], expected, rtol=1e-5, atol=1e-5)
 
 
+@pytest.mark.parametrize("method", WITH_AUX)
+def test_aux_losses_wire_online_and_target_networks_as_specified(method):
+    # pad 0 makes the views the raw observations; perturbed targets make online != target
+    agent = make_agent(method, aug_pad=0)
+    g = torch.Generator().manual_seed(2)
+    with torch.no_grad():
+        for p in target_params(agent):
+            p.add_(0.1 * torch.randn(p.shape, generator=g))
+    batch = make_batch(method)
+    aux = agent.aux
+    with torch.no_grad():
+        z1 = agent.encoder(batch.obs)  # z^1 = phi(s^1)
+        z2 = agent.encoder_target(batch.obs)  # z^2 = phi'(s^2)
+        z_next = agent.encoder_target(batch.next_obs)  # z' = phi'(s_{t+1})
+        expected = {}
+        if aux.dynamics is not None:
+            c = aux.dynamics.action_encoder(batch.action)
+            zhat1 = aux.dynamics.transition(z1, c)  # g(z^1, c)
+            zhat2 = aux.dynamics.transition_target(z2, c)  # g'(z^2, c)
+            expected["mvmi"] = mvmi_loss(zhat1, zhat2, aux.heads["mvmi"].W) if "mvmi" in aux.heads else None
+            expected["tmi"] = tmi_loss(z1, c, z_next, aux.heads["tmi"].W) if "tmi" in aux.heads else None
+            expected["pred"] = prediction_loss(zhat1, z_next)
+        if "curl" in aux.heads:
+            expected["curl"] = curl_loss(z1, z2, aux.heads["curl"].W)
+    metrics = agent.update(batch)
+    for o in METHODS[method].objectives:
+        torch.testing.assert_close(metrics[f"losses/{o}"], expected[o], msg=o)
+
+
 def test_cody_uses_paper_weights_by_default():
     cfg = make_agent("cody").cfg
     assert (cfg.mvmi_weight, cfg.tmi_weight, cfg.pred_weight) == (1.0, 100.0, 1000.0)
@@ -312,9 +342,7 @@ def test_actor_log_std_bounded_for_extreme_inputs(bounds):
     assert log_std.min().item() == pytest.approx(bounds[0]) and log_std.max().item() == pytest.approx(bounds[1])
 
 
-@pytest.mark.xfail(strict=True, reason="Agent.load_state_dict aliases the source agent's Adam state "
-                   "(torch.optim.Optimizer.load_state_dict copies shallowly and Agent.state_dict "
-                   "returns live tensors), so an in-process round trip couples the two agents")
+# Optimizer.load_state_dict copies shallowly: the agent must not share Adam state with its source
 def test_in_memory_round_trip_does_not_couple_agents():
     batch = make_batch("cody")
     a = make_agent("cody", seed=0)

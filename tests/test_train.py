@@ -167,3 +167,43 @@ def test_public_api_is_exported():
     for name in ["train", "make_config", "load_encoder", "load_policy", "CheckpointError"]:
         assert hasattr(cody_tools, name)
     assert issubclass(CheckpointError, ValueError)
+
+
+@pytest.mark.slow
+def test_killed_cli_run_resumes(tmp_path):
+    """SIGKILL a real `cody train` process after its first snapshot, then --resume it."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    exe = Path(sys.executable).parent / "cody"
+    if not exe.exists():
+        pytest.skip("package not installed as a console script")
+    run = tmp_path / "run"
+    args = [str(exe), "train", "--method", "non-mv", "--steps", "640", "--episode-length", "80",
+            "--init-steps", "40", "--eval-every", "160", "--eval-episodes", "1", "--batch-size", "8",
+            "--replay-capacity", "1000", "--no-progress", "--hidden-dim", "32", "--num-filters", "8",
+            "--transition-hidden-dim", "32", "--run-dir", str(run)]
+    proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    try:
+        while time.time() < deadline:
+            snap = run / "snapshot.pt"
+            if snap.exists() and (run / "train.csv").exists() and \
+                    any(int(r["step"]) > 160 for r in read_rows(run / "train.csv")):
+                break
+            if proc.poll() is not None:
+                pytest.fail("the run ended before it could be killed")
+            time.sleep(0.05)
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.wait()
+    killed_at = load_snapshot(run / "snapshot.pt")["env_step"]
+    assert 0 < killed_at < 640
+    out = subprocess.run(args + ["--resume"], capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    steps = [int(r["step"]) for r in read_rows(run / "train.csv")]
+    assert steps == list(range(80, 641, 80))
+    assert [int(r["step"]) for r in read_rows(run / "eval.csv")] == list(range(0, 641, 160))
