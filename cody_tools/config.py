@@ -89,7 +89,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "batch_size": 32,
         "replay_capacity": 10_000,
         "init_steps": 1000,
-        "eval_every": 1500,
+        "eval_every": 1000,
         "eval_episodes": 2,
     },
 }
