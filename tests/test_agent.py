@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 import torch
 
+from helpers import TINY_NETS
+
 from cody_tools.agent import Agent, scale_grad
 from cody_tools.augment import random_shift
 from cody_tools.config import make_config
@@ -19,18 +21,9 @@ from cody_tools.replay import Batch
 ALL = list(METHODS)
 PIXEL = [m for m in ALL if METHODS[m].pixels]
 WITH_AUX = [m for m in ALL if METHODS[m].objectives]
-SMALL = dict(hidden_dim=32, num_filters=8, latent_dim=16, action_hidden_dim=16,
-             transition_hidden_dim=32, action_embed_dim=8)
+pytestmark = pytest.mark.usefixtures("one_thread")
+SMALL = TINY_NETS
 ACTION_DIM, BATCH = 2, 8
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # tiny convs on 2 busy cores: thread hand-offs cost far more than the work
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
 
 
 def obs_shape(method: str) -> tuple[int, ...]:

@@ -8,6 +8,8 @@ import numpy as np
 import pytest
 import torch
 
+from helpers import TINY_NETS
+
 import cody_tools
 from cody_tools.agent import Agent
 from cody_tools.checkpoints import (
@@ -16,18 +18,9 @@ from cody_tools.checkpoints import (
 from cody_tools.config import make_config
 from cody_tools.metrics import MetricAccumulator
 
-SMALL = dict(hidden_dim=32, num_filters=8, latent_dim=16, action_hidden_dim=16,
-             transition_hidden_dim=32, action_embed_dim=8)
+pytestmark = pytest.mark.usefixtures("one_thread")
+SMALL = TINY_NETS
 OBS_SHAPE = (9, 84, 84)
-
-
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    # tiny convs on 2 busy cores: thread hand-offs cost far more than the work
-    old = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(old)
 
 
 @pytest.fixture(scope="module")

@@ -1,9 +1,10 @@
-"""InfoNCE over in-batch negatives, the core shared by every contrastive objective."""
+"""InfoNCE over in-batch negatives with a log-bilinear score, shared by every contrastive objective."""
 
 from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
+from torch import nn
 
 
 def info_nce(logits: torch.Tensor) -> torch.Tensor:
@@ -20,3 +21,19 @@ def info_nce(logits: torch.Tensor) -> torch.Tensor:
 def bilinear_scores(anchor: torch.Tensor, W: torch.Tensor, keys: torch.Tensor) -> torch.Tensor:
     """Log-bilinear scores ``anchor W keys^T``: (B, m) x (m, d) x (B, d)^T -> (B, B)."""
     return anchor @ W @ keys.T
+
+
+def bilinear_info_nce(anchor: torch.Tensor, W: torch.Tensor, keys: torch.Tensor) -> torch.Tensor:
+    """InfoNCE with score ``anchor_i^T W key_j``; the keys are target-side and carry no gradient."""
+    return info_nce(bilinear_scores(anchor, W, keys.detach()))
+
+
+class BilinearInfoNCE(nn.Module):
+    """Holds the learned matrix W (anchor_dim x key_dim) of a log-bilinear InfoNCE."""
+
+    def __init__(self, anchor_dim: int, key_dim: int) -> None:
+        super().__init__()
+        self.W = nn.Parameter(torch.rand(anchor_dim, key_dim))
+
+    def forward(self, anchor: torch.Tensor, keys: torch.Tensor) -> torch.Tensor:
+        return bilinear_info_nce(anchor, self.W, keys)

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import torch
-from torch import nn
 
-from .infonce import bilinear_scores, info_nce
+from .infonce import BilinearInfoNCE, bilinear_info_nce
 
 
 def mvmi_loss(zhat1: torch.Tensor, zhat2: torch.Tensor, W2: torch.Tensor) -> torch.Tensor:
@@ -16,15 +15,11 @@ def mvmi_loss(zhat1: torch.Tensor, zhat2: torch.Tensor, W2: torch.Tensor) -> tor
         zhat2: target prediction g'(phi'(s^2), c), (B, d); no gradient flows into it.
         W2: (d, d) learned matrix.
     """
-    return info_nce(bilinear_scores(zhat1, W2, zhat2.detach()))
+    return bilinear_info_nce(zhat1, W2, zhat2)
 
 
-class MultiViewInfoNCE(nn.Module):
+class MultiViewInfoNCE(BilinearInfoNCE):
     """Holds W2 of L_MVMI."""
 
     def __init__(self, latent_dim: int) -> None:
-        super().__init__()
-        self.W = nn.Parameter(torch.rand(latent_dim, latent_dim))
-
-    def forward(self, zhat1: torch.Tensor, zhat2: torch.Tensor) -> torch.Tensor:
-        return mvmi_loss(zhat1, zhat2, self.W)
+        super().__init__(latent_dim, latent_dim)

@@ -3,9 +3,8 @@
 from __future__ import annotations
 
 import torch
-from torch import nn
 
-from .infonce import bilinear_scores, info_nce
+from .infonce import BilinearInfoNCE, bilinear_info_nce
 
 
 def tmi_loss(z: torch.Tensor, c: torch.Tensor, z_next: torch.Tensor, W1: torch.Tensor) -> torch.Tensor:
@@ -17,15 +16,14 @@ def tmi_loss(z: torch.Tensor, c: torch.Tensor, z_next: torch.Tensor, W1: torch.T
         z_next: target latents of the next observations, (B, d); no gradient flows into them.
         W1: (d + n, d) learned matrix.
     """
-    return info_nce(bilinear_scores(torch.cat([z, c], dim=1), W1, z_next.detach()))
+    return bilinear_info_nce(torch.cat([z, c], dim=1), W1, z_next)
 
 
-class TemporalInfoNCE(nn.Module):
+class TemporalInfoNCE(BilinearInfoNCE):
     """Holds W1 of L_TMI."""
 
     def __init__(self, latent_dim: int, embed_dim: int) -> None:
-        super().__init__()
-        self.W = nn.Parameter(torch.rand(latent_dim + embed_dim, latent_dim))
+        super().__init__(latent_dim + embed_dim, latent_dim)
 
-    def forward(self, z: torch.Tensor, c: torch.Tensor, z_next: torch.Tensor) -> torch.Tensor:
+    def forward(self, z: torch.Tensor, c: torch.Tensor, z_next: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
         return tmi_loss(z, c, z_next, self.W)
