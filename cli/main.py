@@ -6,11 +6,13 @@ import os
 
 import typer
 
+from .bench_cmd import register as register_bench
 from .train_cmd import register as register_train
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_show_locals=False,
                   help="Train CoDy agents from pixels and analyse their encoders.")
 register_train(app)
+register_bench(app)
 
 
 @app.callback()

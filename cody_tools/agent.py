@@ -68,6 +68,9 @@ class Agent:
         self.num_updates = 0
         self._build(obs_shape)
         self._build_optimizers()
+        # compiled callables share parameters with the modules (state dicts stay unprefixed)
+        self.encode_online = torch.compile(self.encoder) if cfg.compile else self.encoder
+        self.encode_target = torch.compile(self.encoder_target) if cfg.compile else self.encoder_target
 
     # construction
     def _build(self, obs_shape: tuple[int, ...]) -> None:
@@ -131,8 +134,9 @@ class Agent:
     def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
         """Action for one observation; the mean action when ``deterministic``."""
         x = torch.as_tensor(obs, device=self.device).unsqueeze(0)
-        mean, sample, _ = self.actor(self.encoder(x))
-        return (mean if deterministic else sample)[0].cpu().numpy()
+        with self._autocast():
+            mean, sample, _ = self.actor(self.encode_online(x))
+        return (mean if deterministic else sample)[0].float().cpu().numpy()
 
     # learning
     def _views(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
@@ -148,11 +152,11 @@ class Agent:
     def _encode(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
         """One online pass and one target pass: (z1, z2 or None, z_next)."""
         s1, s2, nxt = self._views(batch)
-        z1 = self.encoder(s1)
+        z1 = self.encode_online(s1)
         with torch.no_grad():
             if s2 is None:
-                return z1, None, self.encoder_target(nxt)
-            z2, z_next = self.encoder_target(torch.cat([s2, nxt])).split([s2.shape[0], nxt.shape[0]])
+                return z1, None, self.encode_target(nxt)
+            z2, z_next = self.encode_target(torch.cat([s2, nxt])).split([s2.shape[0], nxt.shape[0]])
         return z1, z2, z_next
 
     def _critic_loss(self, z1: torch.Tensor, z_next: torch.Tensor, batch: Batch) -> tuple[torch.Tensor, torch.Tensor]:
@@ -179,9 +183,19 @@ class Agent:
         return {"losses/actor": actor_loss.detach(), "losses/alpha": alpha_loss.detach(),
                 "train/entropy": -logp.detach().mean(), "train/alpha": self.alpha.detach()}
 
+    def _autocast(self):
+        """bfloat16 autocast of the network passes when ``amp`` is on, else a no-op context."""
+        return torch.autocast(self.device.type, dtype=torch.bfloat16, enabled=self.cfg.amp)
+
     def update(self, batch: Batch) -> dict[str, torch.Tensor]:
         """One gradient step on a replay batch; returns detached metric tensors."""
+        with self._autocast():
+            return self._update(batch)
+
+    def _update(self, batch: Batch) -> dict[str, torch.Tensor]:
         z1, z2, z_next = self._encode(batch)
+        z1, z_next = z1.float(), z_next.float()
+        z2 = z2.float() if z2 is not None else None
         critic_loss, q_mean = self._critic_loss(z1, z_next, batch)
         metrics = {"losses/critic": critic_loss.detach(), "train/q_mean": q_mean.detach()}
         loss = critic_loss

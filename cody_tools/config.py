@@ -63,6 +63,8 @@ class TrainConfig:
     transition_tau: float = _f(0.05, "EMA coefficient of the target transition model (paper 0.05; authors' code 0.005).", "optim")
     target_update_freq: int = _f(2, "Update all target networks every this many gradient steps.", "optim")
     actor_update_freq: int = _f(2, "Update actor and temperature every this many gradient steps.", "optim")
+    amp: bool = _f(False, "bfloat16 autocast for network passes (CUDA, or CPUs with AMX/AVX-512 BF16); losses and optimiser stay float32.", "optim")
+    compile: bool = _f(False, "torch.compile the networks (minutes of compilation first; for long runs).", "optim")
     # auxiliary weights
     mvmi_weight: float = _f(1.0, "Weight of the multi-view InfoNCE loss L_MVMI.", "aux")
     tmi_weight: float = _f(100.0, "lambda: weight of the temporal InfoNCE loss L_TMI.", "aux")

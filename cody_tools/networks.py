@@ -34,17 +34,19 @@ class PixelEncoder(nn.Module):
         self.obs_shape = tuple(obs_shape)
         self.latent_dim = latent_dim
         self.convs = nn.Sequential(
-            nn.Conv2d(channels, num_filters, 3, stride=2), nn.ReLU(),
-            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(),
-            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(),
-            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(),
-        )
+            nn.Conv2d(channels, num_filters, 3, stride=2), nn.ReLU(inplace=True),
+            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(inplace=True),
+            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(inplace=True),
+            nn.Conv2d(num_filters, num_filters, 3, stride=1), nn.ReLU(inplace=True),
+        ).to(memory_format=torch.channels_last)
         flat = num_filters * conv_output_size(size) ** 2
         self.head = nn.Sequential(nn.Linear(flat, latent_dim), nn.LayerNorm(latent_dim))
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        x = obs.float() / 255.0
-        return self.head(self.convs(x).flatten(1))
+        # channels-last is the fast layout for these convs (mkldnn on CPU, cuDNN on GPU)
+        x = obs.to(torch.float32, memory_format=torch.channels_last).mul_(1.0 / 255.0)
+        # flatten in (H, W, C) order: free for channels-last, where (C, H, W) would copy
+        return self.head(self.convs(x).permute(0, 2, 3, 1).flatten(1))
 
 
 class IdentityEncoder(nn.Module):
