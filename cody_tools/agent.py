@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import functools
 import math
 from contextlib import contextmanager
 from typing import Iterator
@@ -101,14 +102,15 @@ class Agent:
 
     def _build_optimizers(self) -> None:
         cfg = self.cfg
+        # fused: one kernel over all of an optimiser's tensors (CPU and CUDA)
+        adam = functools.partial(torch.optim.Adam, fused=True)
         self.optimizers: dict[str, torch.optim.Optimizer] = {
-            "critic": torch.optim.Adam(list(self.critic.parameters()) + list(self.encoder.parameters()),
-                                       lr=cfg.critic_lr),
-            "actor": torch.optim.Adam(self.actor.parameters(), lr=cfg.actor_lr),
-            "alpha": torch.optim.Adam([self.log_alpha], lr=cfg.alpha_lr, betas=(cfg.alpha_beta, 0.999)),
+            "critic": adam(list(self.critic.parameters()) + list(self.encoder.parameters()), lr=cfg.critic_lr),
+            "actor": adam(self.actor.parameters(), lr=cfg.actor_lr),
+            "alpha": adam([self.log_alpha], lr=cfg.alpha_lr, betas=(cfg.alpha_beta, 0.999)),
         }
         if self.aux is not None:
-            self.optimizers["aux"] = torch.optim.Adam(self.aux.online_parameters(), lr=cfg.encoder_lr)
+            self.optimizers["aux"] = adam(self.aux.online_parameters(), lr=cfg.encoder_lr)
         self.aux_grad_scale = cfg.encoder_lr / cfg.critic_lr
 
     def online_modules(self) -> dict[str, nn.Module]:

@@ -164,6 +164,7 @@ def weight_init(module: nn.Module) -> None:
 
 @torch.no_grad()
 def soft_update(target: nn.Module, online: nn.Module, tau: float) -> None:
-    """target <- tau * online + (1 - tau) * target, parameter by parameter."""
-    for t, o in zip(target.parameters(), online.parameters()):
-        t.lerp_(o, tau)
+    """target <- tau * online + (1 - tau) * target, for every parameter at once."""
+    targets, onlines = list(target.parameters()), list(online.parameters())
+    if targets:
+        torch._foreach_lerp_(targets, onlines, tau)
