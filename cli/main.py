@@ -7,12 +7,16 @@ import os
 import typer
 
 from .bench_cmd import register as register_bench
+from .markov_cmd import register as register_markov
 from .train_cmd import register as register_train
+from .tsne_cmd import register as register_tsne
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_show_locals=False,
                   help="Train CoDy agents from pixels and analyse their encoders.")
 register_train(app)
 register_bench(app)
+register_tsne(app)
+register_markov(app)
 
 
 @app.callback()

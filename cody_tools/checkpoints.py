@@ -7,7 +7,6 @@ and read with ``torch.load(..., weights_only=True)``: loading never unpickles ob
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -17,7 +16,8 @@ import torch
 from torch import nn
 
 from .errors import CheckpointError
-from .networks import Actor, make_encoder
+from .fileio import atomic_write
+from .networks import ActionEncoder, Actor, TransitionModel, make_encoder
 
 FORMAT_VERSION = 1
 ENCODER_FORMAT = "cody_tools.encoder"
@@ -25,29 +25,9 @@ POLICY_FORMAT = "cody_tools.policy"
 SNAPSHOT_FORMAT = "cody_tools.snapshot"
 
 
-# atomic writes
-def _atomic(path: Path, write) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        write(tmp)
-        os.chmod(tmp, 0o644)  # mkstemp creates 0600 files
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def atomic_save(obj: Any, path: str | os.PathLike) -> None:
     """``torch.save`` to a temporary file in the same folder, then rename over ``path``."""
-    _atomic(Path(path), lambda tmp: torch.save(obj, tmp))
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Write a text file atomically."""
-    _atomic(Path(path), lambda tmp: Path(tmp).write_text(text))
+    atomic_write(path, lambda tmp: torch.save(obj, tmp))
 
 
 # reading
@@ -166,6 +146,28 @@ def load_encoder(path: str | os.PathLike, device: str | torch.device = "cpu") ->
     meta = {k: v for k, v in data.items() if k not in ("encoder", "extras")}
     meta["extras"] = sorted(data.get("extras", {}))
     return LoadedEncoder(encoder.to(dev).eval(), meta, dev)
+
+
+def load_dynamics(path: str | os.PathLike, device: str | torch.device = "cpu") -> tuple[nn.Module, nn.Module] | None:
+    """The action encoder and transition model stored in encoder.pt's extras, or None.
+
+    Returns (psi, g) in eval mode: ``g(z, psi(a))`` predicts the next latent.
+    """
+    data = read_checkpoint(path, ENCODER_FORMAT)
+    extras = data.get("extras", {})
+    if "transition" not in extras or "action_encoder" not in extras:
+        return None
+    cfg = data["config"]
+    psi = ActionEncoder(int(data["action_dim"]), cfg["action_embed_dim"], cfg["action_hidden_dim"],
+                        cfg["dynamics_layernorm"])
+    g = TransitionModel(data["latent_dim"], cfg["action_embed_dim"], cfg["transition_hidden_dim"],
+                        cfg["dynamics_layernorm"])
+    try:
+        psi.load_state_dict(extras["action_encoder"])
+        g.load_state_dict(extras["transition"])
+    except RuntimeError as exc:
+        raise CheckpointError(f"{path}: dynamics weights do not match the config ({exc})") from None
+    return psi.to(device).eval(), g.to(device).eval()
 
 
 # policy

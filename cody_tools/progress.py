@@ -9,14 +9,18 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 
 
 class StepProgress:
-    """Context manager around a rich progress bar; does nothing when disabled."""
+    """Context manager around a rich progress bar; does nothing when disabled.
 
-    def __init__(self, total: int, start: int = 0, description: str = "train", enabled: bool = True) -> None:
+    ``training`` adds steps per second and the last evaluation return to the bar.
+    """
+
+    def __init__(self, total: int, start: int = 0, description: str = "train", enabled: bool = True,
+                 training: bool = True) -> None:
         self.enabled = enabled
         self._t0, self._s0 = time.perf_counter(), start
+        extra = [TextColumn("{task.fields[rate]} steps/s"), TextColumn("eval {task.fields[ret]}")] if training else []
         self._bar = Progress(TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-                             TextColumn("{task.fields[rate]} steps/s"), TextColumn("eval {task.fields[ret]}"),
-                             TimeRemainingColumn(), transient=False) if enabled else None
+                             *extra, TimeRemainingColumn(), transient=False) if enabled else None
         self._task = None
         self._total, self._start, self._description = total, start, description
 

@@ -16,11 +16,12 @@ import torch
 
 from . import __version__
 from .agent import Agent
-from .checkpoints import atomic_write_text, load_snapshot, save_encoder, save_policy, save_snapshot
+from .checkpoints import load_snapshot, save_encoder, save_policy, save_snapshot
 from .config import TrainConfig, config_from_dict
 from .device import resolve_device
 from .envs import DMCEnv, TaskSpec, get_task, make_env
 from .errors import NonFiniteLossError, UsageError
+from .fileio import atomic_write_text
 from .evaluate import evaluate
 from .methods import MethodSpec, get_method
 from .metrics import MetricAccumulator

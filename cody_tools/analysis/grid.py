@@ -1,0 +1,292 @@
+"""Snap 2-D points (e.g. a t-SNE map of encoder features) onto a grid, one point per cell.
+
+The assignment is the exact least-squares one: after min-max scaling of the points to the
+unit square, the total squared distance between points and their cells' centres is minimal.
+It is found in two steps:
+
+1. an auction (Bertsekas' epsilon-scaling forward auction, vectorised over bidders, each
+   bidder scanning a short list of candidate cells) computes approximate cell prices, i.e.
+   approximate dual variables of the assignment problem;
+2. ``scipy.optimize.linear_sum_assignment`` solves the problem *exactly* on the reduced costs
+   ``cost[i, j] + price[j] - min_j(cost[i, j] + price[j])``.
+
+Adding a constant per row or per column changes every perfect assignment's total by the same
+amount, so step 2 returns an optimum of the original costs whatever the prices are; good
+prices only make it fast (most reduced costs of the optimum are then zero). Step 1 is a
+heuristic warm start and may stop early.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+
+__all__ = ["grid_cost", "grid_snap"]
+
+# Below this many cost entries scipy alone is fast enough.
+_DIRECT_ENTRIES = 160_000
+# Epsilon schedule of the auction, in squared grid units (adjacent centres are >= 1 apart).
+_EPS_SCHEDULE = (100.0, 10.0, 1.0)
+# Candidate cells kept per bidder.
+_CANDIDATES = 64
+# A phase ends once fewer than this fraction of bidders is unassigned ...
+_STOP_FRACTION = 0.01
+# ... or after this many rounds (guards against slow price wars).
+_MAX_ROUNDS = 400
+# Rows per block when scanning the dense cost matrix (bounds temporary memory).
+_BLOCK_ENTRIES = 1 << 22
+
+
+def grid_snap(points: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """Assign each 2-D point its own cell of a ``rows`` x ``cols`` grid, optimally.
+
+    The x coordinates are min-max scaled to [0, 1] across the columns and the y coordinates
+    to [0, 1] across the rows (an axis with zero range maps to 0.5). Cell ``(r, c)`` has its
+    centre at ``((c + 0.5) / cols, (r + 0.5) / rows)`` in (x, y), so ``r`` grows with y and
+    ``c`` with x. The returned assignment minimises the total squared Euclidean distance
+    between the scaled points and their cells' centres (an exact optimal linear assignment,
+    up to floating-point rounding; see :func:`grid_cost`).
+
+    Args:
+        points: Array of shape (N, 2) of finite (x, y) coordinates, N <= rows * cols.
+        rows: Number of grid rows (>= 1).
+        cols: Number of grid columns (>= 1).
+
+    Returns:
+        Array of shape (N, 2), dtype int64: the (row, col) of each point's cell. No cell is
+        used twice.
+
+    Raises:
+        ValueError: If the grid is empty, the points are not an (N, 2) array of finite
+            numbers, or there are more points than cells.
+    """
+    pts = _check_points(points)
+    rows, cols = _check_grid(rows, cols)
+    n, cells = len(pts), rows * cols
+    if n > cells:
+        raise ValueError(f"{n} points do not fit a {rows}x{cols} grid ({cells} cells); "
+                         "use a larger grid or fewer points")
+    if n == 0:
+        return np.empty((0, 2), dtype=np.int64)
+    scaled = _scale(pts)
+    cost = _cost_matrix(scaled, rows, cols)
+    if cost.size <= _DIRECT_ENTRIES or 2 * n < cells:
+        # small, or far more cells than points: padding to a square would not pay off
+        flat = linear_sum_assignment(cost)[1]
+    else:
+        flat = _solve_warm(cost, scaled, rows, cols)
+    return np.stack(np.divmod(flat, cols), axis=1).astype(np.int64)
+
+
+def grid_cost(points: np.ndarray, cells: np.ndarray, rows: int, cols: int) -> float:
+    """Total squared distance between the scaled points and the centres of their cells.
+
+    This is the objective that :func:`grid_snap` minimises, computed from its definition.
+
+    Args:
+        points: Array of shape (N, 2) of finite (x, y) coordinates.
+        cells: Integer array of shape (N, 2): the (row, col) of each point's cell.
+        rows: Number of grid rows.
+        cols: Number of grid columns.
+
+    Returns:
+        The sum over points of the squared distance to their cell's centre, in the scaled
+        unit square.
+
+    Raises:
+        ValueError: If the arrays have the wrong shape or a cell is outside the grid.
+    """
+    pts = _check_points(points)
+    rows, cols = _check_grid(rows, cols)
+    cells = np.asarray(cells)
+    if cells.shape != pts.shape or not np.issubdtype(cells.dtype, np.integer):
+        raise ValueError(f"cells must be an integer array of shape {pts.shape}, "
+                         f"got {cells.dtype} {cells.shape}")
+    if len(pts) == 0:
+        return 0.0
+    if (cells < 0).any() or (cells >= (rows, cols)).any():
+        raise ValueError(f"cells must lie in the {rows}x{cols} grid")
+    scaled = _scale(pts)
+    centres = (cells[:, ::-1] + 0.5) / np.array([cols, rows])
+    return float(((scaled - centres) ** 2).sum())
+
+
+def _check_points(points: np.ndarray) -> np.ndarray:
+    """Return ``points`` as a float64 (N, 2) array, or raise ValueError."""
+    try:
+        pts = np.asarray(points, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"points must be a numeric array of shape (N, 2): {exc}") from None
+    if pts.ndim != 2 or pts.shape[1] != 2:
+        raise ValueError(f"points must have shape (N, 2), got {pts.shape}")
+    if not np.isfinite(pts).all():
+        raise ValueError("points must be finite (found NaN or infinity)")
+    return pts
+
+
+def _check_grid(rows: int, cols: int) -> tuple[int, int]:
+    """Return the grid size as ints, or raise ValueError if it is not a positive size."""
+    for name, value in (("rows", rows), ("cols", cols)):
+        if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {value!r}")
+    return int(rows), int(cols)
+
+
+def _scale(pts: np.ndarray) -> np.ndarray:
+    """Min-max scale each axis to [0, 1]; an axis with zero range maps to 0.5."""
+    lo, span = pts.min(0), np.ptp(pts, axis=0)
+    safe = np.where(span > 0, span, 1.0)
+    return np.where(span > 0, (pts - lo) / safe, 0.5)
+
+
+def _cost_matrix(scaled: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """Squared distances (N, rows * cols) in grid units: the unit square scaled by max(rows, cols).
+
+    A constant factor does not change the optimal assignment; in these units adjacent cell
+    centres are at least 1 apart, which sets the scale of the auction's epsilons.
+    """
+    unit = float(max(rows, cols))
+    dx = scaled[:, 0, None] * unit - (np.arange(cols) + 0.5) * (unit / cols)
+    dy = scaled[:, 1, None] * unit - (np.arange(rows) + 0.5) * (unit / rows)
+    return ((dy * dy)[:, :, None] + (dx * dx)[:, None, :]).reshape(len(scaled), rows * cols)
+
+
+def _solve_warm(cost: np.ndarray, scaled: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """Exact assignment (cell per point) via auction prices and scipy on reduced costs."""
+    n, cells = cost.shape
+    if n < cells:
+        # dummy points with zero cost take the free cells: a square problem, same optimum
+        cost = np.vstack([cost, np.zeros((cells - n, cells))])
+    prices = _initial_prices(scaled, rows, cols)
+    _auction(cost, prices)
+    cost += prices
+    cost -= cost.min(axis=1, keepdims=True)
+    return linear_sum_assignment(cost)[1][:n]
+
+
+def _initial_prices(scaled: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """Prices solving the x and y marginals separately: 1-D optimal transports, summed."""
+    unit = float(max(rows, cols))
+    px = _prices_1d(scaled[:, 0] * unit, cols, unit / cols)
+    py = _prices_1d(scaled[:, 1] * unit, rows, unit / rows)
+    return (py[:, None] + px[None, :]).ravel()
+
+
+def _prices_1d(z: np.ndarray, bins: int, width: float) -> np.ndarray:
+    """Bin prices that make sorted points fill equal-sized bins of the given width in order.
+
+    Between bins b and b+1 the boundary t lies midway between the last point of bin b and
+    the first of bin b+1; the price step makes t equally costly in both bins.
+    """
+    zs = np.sort(z)
+    n = len(zs)
+    ends = np.rint(np.arange(1, bins) * (n / bins)).astype(np.int64).clip(1, n - 1)
+    t = 0.5 * (zs[ends - 1] + zs[ends]) if n > 1 else np.full(bins - 1, zs[0])
+    centre = (np.arange(bins) + 0.5) * width
+    # price step p[b+1] - p[b] = (t - c[b])^2 - (t - c[b+1])^2
+    step = (t - centre[:-1]) ** 2 - (t - centre[1:]) ** 2
+    return np.concatenate([[0.0], np.cumsum(step)])
+
+
+def _candidates(cost: np.ndarray, prices: np.ndarray, who: np.ndarray,
+                k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The k cheapest cells of each bidder in ``who`` and the cost+price of the next one.
+
+    Prices only rise during the auction, so the returned bound stays a lower bound of every
+    non-candidate cell's cost+price.
+    """
+    cand = np.empty((len(who), k), dtype=np.int64)
+    bound = np.empty(len(who))
+    step = max(1, _BLOCK_ENTRIES // cost.shape[1])
+    for s in range(0, len(who), step):
+        value = cost[who[s:s + step]] + prices
+        part = np.argpartition(value, k, axis=1)
+        cand[s:s + step] = part[:, :k]
+        bound[s:s + step] = np.take_along_axis(value, part[:, k:k + 1], axis=1)[:, 0]
+    return cand, bound
+
+
+class _Bidders:
+    """Candidate lists, bounds and the tie-breaking jitter of the auction's bidders."""
+
+    def __init__(self, cost: np.ndarray, prices: np.ndarray, k: int) -> None:
+        self.cost, self.prices, self.k = cost, prices, k
+        everyone = np.arange(len(cost))
+        self.cand, self.bound = _candidates(cost, prices, everyone, k)
+        # fixed pseudo-random jitter in [0, 1): identical bidders spread over tied cells
+        self.jitter = np.random.default_rng(0).random((len(cost), k))
+
+    def values(self, who: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Candidate cells of ``who`` and their current cost + price."""
+        cand = self.cand[who]
+        return cand, self.cost[who[:, None], cand] + self.prices[cand]
+
+    def best_min(self, who: np.ndarray) -> np.ndarray:
+        """A lower bound of each bidder's cheapest cost + price (exact when it is a candidate)."""
+        return np.minimum(self.values(who)[1].min(axis=1), self.bound[who])
+
+    def bids(self, who: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
+        """Each bidder's chosen cell and bid (the price that leaves it eps-best)."""
+        cand, value = self.values(who)
+        chosen, value_j, second = self._choose(who, cand, value, eps)
+        stale = second > self.bound[who]
+        if stale.any():  # a non-candidate might be better: rescan those bidders' rows
+            again = who[stale]
+            self.cand[again], self.bound[again] = _candidates(self.cost, self.prices, again,
+                                                              self.k)
+            cand2, value2 = self.values(again)
+            chosen[stale], value_j[stale], second[stale] = self._choose(again, cand2, value2,
+                                                                        eps)
+        return chosen, self.prices[chosen] + (second - value_j) + eps
+
+    def _choose(self, who: np.ndarray, cand: np.ndarray, value: np.ndarray,
+                eps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pick a cell within eps/2 of the best (jittered); return it, its value, the others' best."""
+        idx = np.arange(len(who))
+        pick = np.argmin(value + self.jitter[who] * (0.5 * eps), axis=1)
+        value_j = value[idx, pick]
+        value[idx, pick] = np.inf
+        return cand[idx, pick], value_j, value.min(axis=1)
+
+
+def _auction(cost: np.ndarray, prices: np.ndarray) -> None:
+    """Raise ``prices`` (in place) by an epsilon-scaling forward auction; square ``cost``.
+
+    Bidders (rows) bid for cells (columns) in synchronous rounds; the highest bid wins a cell
+    and evicts its previous owner. Each phase keeps the owners that are still eps-happy with
+    the new, smaller epsilon and ends when few bidders are left unassigned.
+    """
+    n = len(cost)
+    bidders = _Bidders(cost, prices, min(_CANDIDATES, n - 1))
+    owner = np.full(n, -1, dtype=np.int64)   # cell -> bidder
+    held = np.full(n, -1, dtype=np.int64)    # bidder -> cell
+    for eps in _EPS_SCHEDULE:
+        has = np.flatnonzero(held >= 0)
+        unhappy = has[cost[has, held[has]] + prices[held[has]] > bidders.best_min(has) + eps]
+        owner[held[unhappy]] = -1
+        held[unhappy] = -1
+        free = np.flatnonzero(held < 0)
+        for _ in range(_MAX_ROUNDS):
+            if len(free) < max(1, _STOP_FRACTION * n):
+                break
+            free = _bid_round(bidders, free, eps, owner, held)
+
+
+def _bid_round(bidders: _Bidders, free: np.ndarray, eps: float, owner: np.ndarray,
+               held: np.ndarray) -> np.ndarray:
+    """One synchronous round: the free bidders bid; returns the bidders free afterwards."""
+    cell, bid = bidders.bids(free, eps)
+    order = np.lexsort((-bid, cell))            # per cell, highest bid first
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = cell[order[1:]] != cell[order[:-1]]
+    win = order[first]
+    won, winners = cell[win], free[win]
+    bidders.prices[won] = bid[win]
+    evicted = owner[won]
+    evicted = evicted[evicted >= 0]
+    held[evicted] = -1
+    owner[won] = winners
+    held[winners] = won
+    lost = np.ones(len(free), dtype=bool)
+    lost[win] = False
+    return np.concatenate([free[lost], evicted])

@@ -1,0 +1,182 @@
+"""Rollouts of a checkpoint's task with its latents, cached in the run folder for every tool."""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import os
+from dataclasses import dataclass, fields
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from ..checkpoints import LoadedEncoder, load_encoder, load_policy
+from ..envs import make_env
+from ..errors import UsageError
+from ..fileio import atomic_write_bytes
+from ..progress import StepProgress
+
+POLICIES = ("trained", "random")
+CACHE_VERSION = 1
+
+
+@dataclass
+class Rollouts:
+    """Per-step records of rollouts, all arrays aligned on the first axis (T steps).
+
+    Row t holds the observation before the action: its newest RGB frame, its latent and
+    physics state, then the action taken and the reward that followed.
+    """
+
+    frames: np.ndarray    # (T, 3, H, W) uint8, newest frame of the stacked observation
+    latents: np.ndarray   # (T, latent_dim) float32
+    actions: np.ndarray   # (T, action_dim) float32
+    rewards: np.ndarray   # (T,) float32
+    episodes: np.ndarray  # (T,) int64 episode id
+    steps: np.ndarray     # (T,) int64 agent step within the episode
+    qpos: np.ndarray      # (T, nq) float64
+    qvel: np.ndarray      # (T, nv) float64
+
+    def __len__(self) -> int:
+        return int(self.latents.shape[0])
+
+    def to_npz_bytes(self) -> bytes:
+        buf = io.BytesIO()
+        np.savez(buf, cache_version=CACHE_VERSION, **{f.name: getattr(self, f.name) for f in fields(self)})
+        return buf.getvalue()
+
+    @classmethod
+    def from_npz(cls, path: Path) -> "Rollouts":
+        with np.load(path, allow_pickle=False) as data:
+            return cls(**{f.name: data[f.name] for f in fields(cls)})
+
+
+def checkpoint_path(path: str | os.PathLike) -> Path:
+    """An encoder.pt path, given the file or its run folder."""
+    path = Path(path)
+    return path / "encoder.pt" if path.is_dir() else path
+
+
+def resolve_policy(encoder_path: Path, policy: str | None) -> str:
+    """``trained`` when the run folder has policy.pt, else ``random``; check an explicit choice."""
+    has_policy = (encoder_path.parent / "policy.pt").is_file()
+    if policy is None:
+        return "trained" if has_policy else "random"
+    if policy not in POLICIES:
+        raise UsageError(f"unknown policy '{policy}'; choose trained or random")
+    if policy == "trained" and not has_policy:
+        raise UsageError(f"--policy trained needs {encoder_path.parent / 'policy.pt'}, which does not "
+                         "exist; use --policy random")
+    return policy
+
+
+def require_pixels(enc: LoadedEncoder, path: Path) -> None:
+    """Refuse checkpoints without a pixel encoder (state-sac)."""
+    if enc.meta["arch"]["type"] != "pixel":
+        raise UsageError(f"{path} is a {enc.meta['method']} checkpoint: it has no pixel encoder to analyse")
+
+
+def _file_digest(path: Path) -> str:
+    h = hashlib.sha256()
+    with path.open("rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            h.update(chunk)
+    return h.hexdigest()
+
+
+def cache_path(encoder_path: Path, policy: str, episodes: int, seed: int) -> Path:
+    """Where the rollouts of this checkpoint, policy, episode count and seed are cached."""
+    key = _file_digest(encoder_path)
+    if policy == "trained":
+        key += _file_digest(encoder_path.parent / "policy.pt")
+    digest = hashlib.sha256(f"{key}-{policy}-{episodes}-{seed}-v{CACHE_VERSION}".encode()).hexdigest()[:16]
+    return encoder_path.parent / "analysis" / "cache" / f"rollouts-{policy}-{episodes}ep-seed{seed}-{digest}.npz"
+
+
+def _run_episodes(enc: LoadedEncoder, act: Callable[[np.ndarray], np.ndarray] | None, episodes: int,
+                  seed: int, show_progress: bool) -> Rollouts:
+    cfg = enc.meta["config"]
+    env = make_env(enc.meta["task"], seed=seed, frame_stack=cfg["frame_stack"], image_size=cfg["image_size"],
+                   action_repeat=cfg["action_repeat"], episode_length=cfg["episode_length"])
+    rng = np.random.default_rng(seed)
+    cols: dict[str, list] = {f.name: [] for f in fields(Rollouts)}
+    with StepProgress(episodes, description="rollouts (episodes)", enabled=show_progress, training=False) as bar:
+        for ep in range(episodes):
+            step, obs = env.reset(), []
+            while not step.last:
+                action = (act(step.obs) if act is not None else
+                          rng.uniform(env.action_low, env.action_high)).astype(np.float32)
+                obs.append(step.obs)
+                cols["frames"].append(step.obs[-3:])
+                cols["qpos"].append(step.qpos)
+                cols["qvel"].append(step.qvel)
+                cols["steps"].append(step.step)
+                cols["episodes"].append(ep)
+                cols["actions"].append(action)
+                step = env.step(action)
+                cols["rewards"].append(step.reward)
+            cols["latents"].append(enc.encode(np.stack(obs)))
+            bar.update(ep + 1)
+    env.close()
+    return Rollouts(
+        frames=np.stack(cols["frames"]).astype(np.uint8), latents=np.concatenate(cols["latents"]),
+        actions=np.stack(cols["actions"]), rewards=np.asarray(cols["rewards"], dtype=np.float32),
+        episodes=np.asarray(cols["episodes"], dtype=np.int64), steps=np.asarray(cols["steps"], dtype=np.int64),
+        qpos=np.stack(cols["qpos"]), qvel=np.stack(cols["qvel"]))
+
+
+def collect(checkpoint: str | os.PathLike, *, episodes: int = 5, policy: str | None = None, seed: int = 0,
+            use_cache: bool = True, show_progress: bool = True) -> Rollouts:
+    """Run episodes of the checkpoint's task and return every step with its latent.
+
+    Args:
+        checkpoint: encoder.pt, or the run folder holding it.
+        episodes: number of episodes.
+        policy: ``trained`` (the run folder's policy.pt, deterministic actions), ``random``
+            (uniform actions) or None (trained when policy.pt exists, else random).
+        seed: seed of the environment and of random actions.
+        use_cache: read and write ``<run>/analysis/cache/`` (keyed by checkpoint contents,
+            policy, episodes and seed).
+        show_progress: show a progress bar over episodes.
+
+    Raises:
+        CheckpointError: not a readable cody checkpoint.
+        UsageError: a state-sac checkpoint, a bad policy choice, or episodes < 1.
+    """
+    path = checkpoint_path(checkpoint)
+    if episodes < 1:
+        raise UsageError(f"episodes must be at least 1, got {episodes}")
+    enc = load_encoder(path)
+    require_pixels(enc, path)
+    policy = resolve_policy(path, policy)
+    cache = cache_path(path, policy, episodes, seed)
+    if use_cache and cache.is_file():
+        return Rollouts.from_npz(cache)
+    act = None
+    if policy == "trained":
+        pol = load_policy(path.parent / "policy.pt")
+        act = lambda obs: pol.act(obs, deterministic=True)  # noqa: E731
+    rollouts = _run_episodes(enc, act, episodes, seed, show_progress)
+    if use_cache:
+        atomic_write_bytes(cache, rollouts.to_npz_bytes())
+    return rollouts
+
+
+def stacked_observations(rollouts: Rollouts, frame_stack: int = 3, rows: np.ndarray | None = None) -> np.ndarray:
+    """Rebuild the stacked observations (N, 3k, H, W) of the given rows from the stored frames.
+
+    Within an episode the stack holds the k newest frames; at its start the first frame is
+    repeated, exactly as the environment's frame stack does.
+    """
+    rows = np.arange(len(rollouts)) if rows is None else np.asarray(rows)
+    parts = [rollouts.frames[rows - np.minimum(k, rollouts.steps[rows])] for k in range(frame_stack - 1, -1, -1)]
+    return np.concatenate(parts, axis=1)
+
+
+def encode_rollouts(rollouts: Rollouts, enc: LoadedEncoder, chunk: int = 512) -> np.ndarray:
+    """Latents of every rollout step under another encoder (same observations, fair comparison)."""
+    k = enc.meta["obs_shape"][0] // 3
+    out = [enc.encode(stacked_observations(rollouts, k, np.arange(i, min(i + chunk, len(rollouts)))))
+           for i in range(0, len(rollouts), chunk)]
+    return np.concatenate(out) if out else np.zeros((0, enc.meta["latent_dim"]), dtype=np.float32)

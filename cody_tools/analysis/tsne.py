@@ -1,0 +1,129 @@
+"""t-SNE maps of rollout latents, snapped onto an image grid by an optimal assignment."""
+
+from __future__ import annotations
+
+import io
+import re
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import UsageError
+from ..fileio import atomic_write_bytes
+from .grid import grid_snap
+from .plots import grid_image, save_png, scatter_png
+from .rollouts import Rollouts, checkpoint_path, collect
+
+COLORS = ("reward", "step", "episode", "qvel")
+
+
+@dataclass
+class TsneConfig:
+    """Options of ``run_tsne`` (and `cody tsne`)."""
+
+    checkpoint: str
+    episodes: int = 5
+    points: int = 600
+    grid: str = "30x20"
+    perplexity: float = 30.0
+    seed: int = 0
+    color: str = "reward"
+    out: str | None = None
+    policy: str | None = None
+    cell_px: int = 48
+    show_progress: bool = True
+
+
+@dataclass
+class TsneResult:
+    """Paths of what ``run_tsne`` wrote, and how many points it placed."""
+
+    grid_png: Path
+    scatter_png: Path
+    npz: Path
+    points: int
+    rows: int
+    cols: int
+
+
+def parse_grid(text: str) -> tuple[int, int]:
+    """'30x20' -> (30, 20) rows and columns."""
+    match = re.fullmatch(r"\s*(\d+)\s*[xX]\s*(\d+)\s*", text)
+    if not match or int(match[1]) < 1 or int(match[2]) < 1:
+        raise UsageError(f"grid '{text}' is not RxC with positive integers (e.g. 30x20)")
+    return int(match[1]), int(match[2])
+
+
+def sample_evenly(total: int, n: int) -> np.ndarray:
+    """``n`` indices spread evenly over ``range(total)`` (all of them when n >= total)."""
+    if n >= total:
+        return np.arange(total)
+    return np.unique(np.linspace(0, total - 1, n).round().astype(np.int64))
+
+
+def embed(latents: np.ndarray, perplexity: float, seed: int) -> np.ndarray:
+    """2-D t-SNE (scikit-learn, PCA initialisation) of (N, d) latents."""
+    from sklearn.manifold import TSNE
+
+    return TSNE(n_components=2, perplexity=perplexity, init="pca", random_state=seed,
+                learning_rate="auto").fit_transform(latents.astype(np.float64)).astype(np.float32)
+
+
+def color_values(rollouts: Rollouts, idx: np.ndarray, color: str) -> tuple[np.ndarray, str]:
+    """Values and label of the colouring: reward, step in episode, episode, or |qvel|."""
+    if color == "reward":
+        return rollouts.rewards[idx], "reward"
+    if color == "step":
+        return rollouts.steps[idx], "step in episode"
+    if color == "episode":
+        return rollouts.episodes[idx], "episode"
+    if color == "qvel":
+        return np.linalg.norm(rollouts.qvel[idx], axis=1), "|qvel| (joint speed)"
+    raise UsageError(f"unknown colour '{color}'; choose one of: {', '.join(COLORS)}")
+
+
+def _validate(cfg: TsneConfig) -> tuple[int, int]:
+    rows, cols = parse_grid(cfg.grid)
+    if cfg.color not in COLORS:
+        raise UsageError(f"unknown colour '{cfg.color}'; choose one of: {', '.join(COLORS)}")
+    if cfg.points < 2:
+        raise UsageError(f"points must be at least 2, got {cfg.points}")
+    if cfg.points > rows * cols:
+        raise UsageError(f"{cfg.points} points do not fit a {rows}x{cols} grid ({rows * cols} cells); "
+                         "use a larger --grid or fewer --points")
+    if cfg.cell_px < 4:
+        raise UsageError(f"cell_px must be at least 4, got {cfg.cell_px}")
+    return rows, cols
+
+
+def run_tsne(cfg: TsneConfig) -> TsneResult:
+    """Collect (or reuse) rollouts, embed their latents with t-SNE, snap to the grid, write files.
+
+    Writes ``tsne_grid.png``, ``tsne_scatter.png`` and ``tsne.npz`` into ``cfg.out``
+    (default ``<run folder>/analysis/``).
+
+    Raises:
+        UsageError: bad options, a state-sac checkpoint. CheckpointError: not a checkpoint.
+    """
+    rows, cols = _validate(cfg)
+    path = checkpoint_path(cfg.checkpoint)
+    rollouts = collect(path, episodes=cfg.episodes, policy=cfg.policy, seed=cfg.seed,
+                       show_progress=cfg.show_progress)
+    idx = sample_evenly(len(rollouts), cfg.points)
+    if cfg.perplexity <= 0 or cfg.perplexity >= len(idx):
+        raise UsageError(f"perplexity must be in (0, {len(idx)}) for {len(idx)} points, got {cfg.perplexity}")
+    latents = rollouts.latents[idx]
+    coords = embed(latents, cfg.perplexity, cfg.seed)
+    cells = grid_snap(coords, rows, cols)
+    out = Path(cfg.out) if cfg.out else path.parent / "analysis"
+    values, label = color_values(rollouts, idx, cfg.color)
+    grid_png = save_png(grid_image(rollouts.frames[idx], cells, rows, cols, cfg.cell_px), out / "tsne_grid.png")
+    title = f"t-SNE of {len(idx)} latents ({path.parent.name}), colour: {label}"
+    scatter = scatter_png(coords, values, label, title, out / "tsne_scatter.png")
+    buf = io.BytesIO()
+    np.savez(buf, latents=latents, coords=coords, cells=cells, rewards=rollouts.rewards[idx],
+             steps=rollouts.steps[idx], episodes=rollouts.episodes[idx], frame_index=idx,
+             grid=np.array([rows, cols]), perplexity=np.float64(cfg.perplexity), seed=np.int64(cfg.seed))
+    npz = atomic_write_bytes(out / "tsne.npz", buf.getvalue())
+    return TsneResult(grid_png, scatter, npz, len(idx), rows, cols)
