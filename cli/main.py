@@ -9,6 +9,7 @@ import typer
 from .bench_cmd import register as register_bench
 from .markov_cmd import register as register_markov
 from .train_cmd import register as register_train
+from .transfer_cmd import register as register_transfer
 from .tsne_cmd import register as register_tsne
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_show_locals=False,
@@ -17,6 +18,7 @@ register_train(app)
 register_bench(app)
 register_tsne(app)
 register_markov(app)
+register_transfer(app)
 
 
 @app.callback()

@@ -92,6 +92,10 @@ class Agent:
             m.apply(weight_init)
         # targets start as exact copies of their online networks
         self.encoder_target = copy.deepcopy(self.encoder).requires_grad_(False)
+        if cfg.freeze_encoder:
+            # a frozen encoder is its own target: no gradient, eval mode, in no optimiser
+            self.encoder.requires_grad_(False).eval()
+            self.encoder_target = self.encoder
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         if self.aux is not None and self.aux.dynamics is not None:
             dyn = self.aux.dynamics
@@ -105,13 +109,24 @@ class Agent:
         # fused: one kernel over all of an optimiser's tensors (CPU and CUDA)
         adam = functools.partial(torch.optim.Adam, fused=True)
         self.optimizers: dict[str, torch.optim.Optimizer] = {
-            "critic": adam(list(self.critic.parameters()) + list(self.encoder.parameters()), lr=cfg.critic_lr),
+            "critic": adam(list(self.critic.parameters()) + self.trainable(self.encoder), lr=cfg.critic_lr),
             "actor": adam(self.actor.parameters(), lr=cfg.actor_lr),
             "alpha": adam([self.log_alpha], lr=cfg.alpha_lr, betas=(cfg.alpha_beta, 0.999)),
         }
         if self.aux is not None:
             self.optimizers["aux"] = adam(self.aux.online_parameters(), lr=cfg.encoder_lr)
         self.aux_grad_scale = cfg.encoder_lr / cfg.critic_lr
+
+    @staticmethod
+    def trainable(module: nn.Module) -> list[nn.Parameter]:
+        """Parameters of ``module`` that take gradients."""
+        return [p for p in module.parameters() if p.requires_grad]
+
+    def load_encoder_weights(self, state: dict[str, torch.Tensor]) -> None:
+        """Initialise encoder and target encoder from trained weights (transfer)."""
+        self.encoder.load_state_dict(state)
+        if self.encoder_target is not self.encoder:
+            self.encoder_target.load_state_dict(state)
 
     def online_modules(self) -> dict[str, nn.Module]:
         """Trained modules (the auxiliary model also holds the target transition model)."""
@@ -222,7 +237,8 @@ class Agent:
     def update_targets(self) -> None:
         """EMA steps of every target network."""
         soft_update(self.critic_target, self.critic, self.cfg.critic_tau)
-        soft_update(self.encoder_target, self.encoder, self.cfg.encoder_tau)
+        if self.encoder_target is not self.encoder:
+            soft_update(self.encoder_target, self.encoder, self.cfg.encoder_tau)
         if self.aux is not None:
             self.aux.update_targets(self.cfg.transition_tau)
 

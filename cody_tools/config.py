@@ -70,6 +70,9 @@ class TrainConfig:
     tmi_weight: float = _f(100.0, "lambda: weight of the temporal InfoNCE loss L_TMI.", "aux")
     pred_weight: float = _f(1000.0, "eta: weight of the latent prediction loss L_pred.", "aux")
     curl_weight: float = _f(1.0, "Weight of CURL's contrastive loss.", "aux")
+    # transfer
+    encoder_init: str = _f("", "encoder.pt whose weights initialise the encoder (transfer); empty = random init.", "transfer")
+    freeze_encoder: bool = _f(False, "Keep the encoder fixed: no gradient, eval mode, in no optimiser; it is also the critic's target encoder.", "transfer")
     # output
     tensorboard: bool = _f(True, "Write TensorBoard event files into the run folder.", "output")
     progress: bool = _f(True, "Show a progress bar.", "output")

@@ -16,7 +16,8 @@ import torch
 
 from . import __version__
 from .agent import Agent
-from .checkpoints import load_snapshot, save_encoder, save_policy, save_snapshot
+from .checkpoints import (ENCODER_FORMAT, encoder_arch, load_snapshot, read_checkpoint, save_encoder,
+                          save_policy, save_snapshot)
 from .config import TrainConfig, config_from_dict
 from .device import resolve_device
 from .envs import DMCEnv, TaskSpec, get_task, make_env
@@ -164,6 +165,8 @@ class Trainer:
                                    self.env.action_dim, self.env.frame_stack, device=self.device,
                                    seed=seeds["replay"])
         self.agent = Agent(self.cfg, self.env.obs_shape, self.env.action_dim, self.device)
+        if self.cfg.encoder_init:
+            self._init_encoder(Path(self.cfg.encoder_init))
         self.action_rng = np.random.default_rng(seeds["train_env"])
         self.env_step, self.episode, self.next_eval, self.wall_offset = 0, 0, 0, 0.0
         self.last_eval: float | None = None
@@ -172,6 +175,13 @@ class Trainer:
             self._restore()
         self._t0 = time.perf_counter()
         self._open_logs()
+
+    def _init_encoder(self, path: Path) -> None:
+        data = read_checkpoint(path, ENCODER_FORMAT)
+        mine = encoder_arch(self.agent.encoder)
+        if data["arch"] != mine:
+            raise UsageError(f"{path}: its encoder ({data['arch']}) does not fit this run's ({mine})")
+        self.agent.load_encoder_weights(data["encoder"])
 
     # files
     def _train_columns(self) -> list[str]:

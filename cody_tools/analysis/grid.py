@@ -25,8 +25,12 @@ __all__ = ["grid_cost", "grid_snap"]
 
 # Below this many cost entries scipy alone is fast enough.
 _DIRECT_ENTRIES = 160_000
-# Epsilon schedule of the auction, in squared grid units (adjacent centres are >= 1 apart).
-_EPS_SCHEDULE = (100.0, 10.0, 1.0)
+# Epsilon schedules of the auction, in squared grid units (adjacent centres are >= 1 apart):
+# from the marginal prices on the coarsest grid, and from the upsampled coarser prices.
+_FULL_EPS = (100.0, 10.0, 1.0)
+_REFINE_EPS = (20.0, 4.0, 1.0)
+# The coarse-to-fine recursion stops at grids smaller than this.
+_COARSEST_CELLS = 400
 # Candidate cells kept per bidder.
 _CANDIDATES = 64
 # A phase ends once fewer than this fraction of bidders is unassigned ...
@@ -69,7 +73,7 @@ def grid_snap(points: np.ndarray, rows: int, cols: int) -> np.ndarray:
     if n == 0:
         return np.empty((0, 2), dtype=np.int64)
     scaled = _scale(pts)
-    cost = _cost_matrix(scaled, rows, cols)
+    cost = _cost_matrix(scaled, rows, cols, float(max(rows, cols)))
     if cost.size <= _DIRECT_ENTRIES or 2 * n < cells:
         # small, or far more cells than points: padding to a square would not pay off
         flat = linear_sum_assignment(cost)[1]
@@ -139,34 +143,87 @@ def _scale(pts: np.ndarray) -> np.ndarray:
     return np.where(span > 0, (pts - lo) / safe, 0.5)
 
 
-def _cost_matrix(scaled: np.ndarray, rows: int, cols: int) -> np.ndarray:
-    """Squared distances (N, rows * cols) in grid units: the unit square scaled by max(rows, cols).
+def _cost_matrix(scaled: np.ndarray, rows: int, cols: int, unit: float) -> np.ndarray:
+    """Squared distances (N, rows * cols) to the cell centres, the unit square scaled by ``unit``.
 
-    A constant factor does not change the optimal assignment; in these units adjacent cell
-    centres are at least 1 apart, which sets the scale of the auction's epsilons.
+    A constant factor does not change the optimal assignment. With ``unit`` = max(rows, cols)
+    of the finest grid, adjacent centres there are at least 1 apart, which sets the scale of
+    the auction's epsilons.
     """
-    unit = float(max(rows, cols))
     dx = scaled[:, 0, None] * unit - (np.arange(cols) + 0.5) * (unit / cols)
     dy = scaled[:, 1, None] * unit - (np.arange(rows) + 0.5) * (unit / rows)
     return ((dy * dy)[:, :, None] + (dx * dx)[:, None, :]).reshape(len(scaled), rows * cols)
 
 
+def _square(cost: np.ndarray) -> np.ndarray:
+    """Pad with zero-cost dummy points that take the free cells: same optimum, square matrix."""
+    n, cells = cost.shape
+    return cost if n == cells else np.vstack([cost, np.zeros((cells - n, cells))])
+
+
 def _solve_warm(cost: np.ndarray, scaled: np.ndarray, rows: int, cols: int) -> np.ndarray:
     """Exact assignment (cell per point) via auction prices and scipy on reduced costs."""
-    n, cells = cost.shape
-    if n < cells:
-        # dummy points with zero cost take the free cells: a square problem, same optimum
-        cost = np.vstack([cost, np.zeros((cells - n, cells))])
-    prices = _initial_prices(scaled, rows, cols)
-    _auction(cost, prices)
+    n = len(cost)
+    cost = _square(cost)
+    prices = _prices(scaled, rows, cols, float(max(rows, cols)), cost)
     cost += prices
     cost -= cost.min(axis=1, keepdims=True)
     return linear_sum_assignment(cost)[1][:n]
 
 
-def _initial_prices(scaled: np.ndarray, rows: int, cols: int) -> np.ndarray:
+def _prices(scaled: np.ndarray, rows: int, cols: int, unit: float,
+            cost: np.ndarray | None = None) -> np.ndarray:
+    """Approximate optimal cell prices, coarse to fine.
+
+    A random quarter of the points on a grid of half the rows and columns gives starting
+    prices (recursively, down to a small grid); the auction then refines them here.
+
+    Args:
+        scaled: Points in the unit square, shape (N, 2).
+        rows: Grid rows.
+        cols: Grid columns.
+        unit: Length unit of the costs (the finest grid's max(rows, cols)).
+        cost: The squared cost matrix of these points, if already computed.
+
+    Returns:
+        Prices, shape (rows * cols,), in the units of ``cost``.
+    """
+    if cost is None:
+        cost = _square(_cost_matrix(scaled, rows, cols, unit))
+    coarse_rows, coarse_cols = (rows + 1) // 2, (cols + 1) // 2
+    if coarse_rows * coarse_cols < _COARSEST_CELLS:
+        prices, schedule = _marginal_prices(scaled, rows, cols, unit), _FULL_EPS
+    else:
+        share = coarse_rows * coarse_cols / (rows * cols)
+        pick = np.random.default_rng(0).choice(len(scaled), max(1, round(share * len(scaled))),
+                                               replace=False)
+        coarse = _prices(scaled[np.sort(pick)], coarse_rows, coarse_cols, unit)
+        prices, schedule = _upsample(coarse, coarse_rows, coarse_cols, rows, cols), _REFINE_EPS
+    _auction(cost, prices, schedule)
+    return prices
+
+
+def _upsample(prices: np.ndarray, rows: int, cols: int, out_rows: int,
+              out_cols: int) -> np.ndarray:
+    """Bilinear interpolation (linear extrapolation at the border) of prices to a finer grid."""
+    grid = prices.reshape(rows, cols)
+    grid = _interp_axis(grid, out_cols)
+    return _interp_axis(grid.T, out_rows).T.ravel()
+
+
+def _interp_axis(values: np.ndarray, size: int) -> np.ndarray:
+    """Resample the last axis from centres (i + 0.5) / k to centres (j + 0.5) / size."""
+    k = values.shape[-1]
+    if k == 1:
+        return np.repeat(values, size, axis=-1)
+    pos = (np.arange(size) + 0.5) * (k / size) - 0.5
+    left = np.clip(np.floor(pos).astype(np.int64), 0, k - 2)
+    w = pos - left
+    return values[..., left] * (1.0 - w) + values[..., left + 1] * w
+
+
+def _marginal_prices(scaled: np.ndarray, rows: int, cols: int, unit: float) -> np.ndarray:
     """Prices solving the x and y marginals separately: 1-D optimal transports, summed."""
-    unit = float(max(rows, cols))
     px = _prices_1d(scaled[:, 0] * unit, cols, unit / cols)
     py = _prices_1d(scaled[:, 1] * unit, rows, unit / rows)
     return (py[:, None] + px[None, :]).ravel()
@@ -180,7 +237,7 @@ def _prices_1d(z: np.ndarray, bins: int, width: float) -> np.ndarray:
     """
     zs = np.sort(z)
     n = len(zs)
-    ends = np.rint(np.arange(1, bins) * (n / bins)).astype(np.int64).clip(1, n - 1)
+    ends = np.rint(np.arange(1, bins) * (n / bins)).astype(np.int64).clip(1, max(1, n - 1))
     t = 0.5 * (zs[ends - 1] + zs[ends]) if n > 1 else np.full(bins - 1, zs[0])
     centre = (np.arange(bins) + 0.5) * width
     # price step p[b+1] - p[b] = (t - c[b])^2 - (t - c[b+1])^2
@@ -249,7 +306,7 @@ class _Bidders:
         return cand[idx, pick], value_j, value.min(axis=1)
 
 
-def _auction(cost: np.ndarray, prices: np.ndarray) -> None:
+def _auction(cost: np.ndarray, prices: np.ndarray, schedule: tuple[float, ...]) -> None:
     """Raise ``prices`` (in place) by an epsilon-scaling forward auction; square ``cost``.
 
     Bidders (rows) bid for cells (columns) in synchronous rounds; the highest bid wins a cell
@@ -260,7 +317,7 @@ def _auction(cost: np.ndarray, prices: np.ndarray) -> None:
     bidders = _Bidders(cost, prices, min(_CANDIDATES, n - 1))
     owner = np.full(n, -1, dtype=np.int64)   # cell -> bidder
     held = np.full(n, -1, dtype=np.int64)    # bidder -> cell
-    for eps in _EPS_SCHEDULE:
+    for eps in schedule:
         has = np.flatnonzero(held >= 0)
         unhappy = has[cost[has, held[has]] + prices[held[has]] > bidders.best_min(has) + eps]
         owner[held[unhappy]] = -1

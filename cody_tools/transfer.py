@@ -1,0 +1,184 @@
+"""Transfer: a frozen encoder trained on one task, new SAC heads learning another, against scratch."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from .checkpoints import load_encoder
+from .config import make_config
+from .envs import get_task
+from .errors import UsageError
+from .fileio import atomic_write_bytes, atomic_write_text
+from .train import train
+
+# the paper's pairs (section "Generalization")
+PAPER_PAIRS = (("cartpole-balance", "cartpole-swingup"), ("walker-walk", "walker-run"),
+               ("walker-walk", "walker-stand"))
+
+
+@dataclass
+class TransferConfig:
+    """Options of ``run_transfer`` (and `cody transfer`)."""
+
+    src: str
+    dst: str
+    ckpt: str | None = None
+    method: str = "cody"
+    seed: int = 1
+    steps: int | None = None
+    preset: str = "paper"
+    baseline: bool = True
+    finetune: bool = False
+    run_dir: str | None = None
+    allow_cross_domain: bool = False
+    resume: bool = False
+    force: bool = False
+    progress: bool = True
+    overrides: dict | None = None
+
+
+@dataclass
+class TransferResult:
+    """Eval tables (env step -> mean return) of the transfer agent and of the baseline."""
+
+    run_dir: Path
+    transfer_eval: list[dict]
+    baseline_eval: list[dict] | None
+    plot: Path
+    summary: str
+
+
+def default_checkpoint(src: str, method: str, seed: int) -> Path:
+    """``checkpoints/<src>-<method>-seed<N>/encoder.pt``."""
+    return Path("checkpoints") / f"{src}-{method}-seed{seed}" / "encoder.pt"
+
+
+def check_pair(cfg: TransferConfig) -> tuple[str, str, Path]:
+    """Resolve task names and the checkpoint, and refuse pairs that cannot transfer.
+
+    Raises:
+        UsageError: unknown task, a cross-domain pair without ``allow_cross_domain``, a missing
+            checkpoint (with the command that would make it), a checkpoint of another task, or a
+            state-sac checkpoint. CheckpointError: an unreadable checkpoint.
+    """
+    src, dst = get_task(cfg.src), get_task(cfg.dst)
+    if src.domain != dst.domain and not cfg.allow_cross_domain:
+        raise UsageError(f"{src.name} -> {dst.name} crosses domains ({src.domain} vs {dst.domain}); "
+                         "the frozen encoder has never seen that scene. Pass --allow-cross-domain to try anyway")
+    path = Path(cfg.ckpt) if cfg.ckpt else default_checkpoint(src.name, cfg.method, cfg.seed)
+    if path.is_dir():
+        path = path / "encoder.pt"
+    if not path.is_file():
+        raise UsageError(f"no encoder checkpoint at {path}; make it with: cody train --task {src.name} "
+                         f"--method {cfg.method} --seed {cfg.seed}")
+    enc = load_encoder(path)
+    if enc.meta["arch"]["type"] != "pixel":
+        raise UsageError(f"{path} is a {enc.meta['method']} checkpoint: it has no pixel encoder to transfer")
+    if enc.meta["task"] != src.name:
+        raise UsageError(f"{path} was trained on {enc.meta['task']}, not on --src {src.name}")
+    return src.name, dst.name, path
+
+
+def _read_eval(path: Path) -> list[dict]:
+    with path.open(newline="") as f:
+        return [{"step": int(r["step"]), "return_mean": float(r["return_mean"]),
+                 "return_std": float(r["return_std"])} for r in csv.DictReader(f)]
+
+
+def run_transfer(cfg: TransferConfig) -> TransferResult:
+    """Train SAC heads on ``dst`` over the frozen ``src`` encoder, and (by default) pixel-sac from scratch.
+
+    Layout: ``<run_dir>/seed<N>/transfer/`` and ``<run_dir>/seed<N>/baseline/`` are ordinary run
+    folders (same rules, resume and files as `cody train`); ``<run_dir>/transfer.png`` shows
+    every seed present in ``run_dir`` (mean and 95% band).
+    """
+    src, dst, ckpt = check_pair(cfg)
+    run_dir = Path(cfg.run_dir) if cfg.run_dir else \
+        Path("checkpoints") / f"transfer-{src}-to-{dst}-{cfg.method}-seed{cfg.seed}"
+    enc_meta = load_encoder(ckpt).meta["config"]
+    # same networks as the source run, so its encoder fits; pixel-sac heads on dst
+    nets = {k: enc_meta[k] for k in ("latent_dim", "num_filters", "frame_stack", "image_size")}
+    base = make_config(cfg.preset, task=dst, method="pixel-sac", seed=cfg.seed, steps=cfg.steps,
+                       progress=cfg.progress, **nets, **(cfg.overrides or {}))
+    frozen = replace(base, encoder_init=str(ckpt.resolve()), freeze_encoder=not cfg.finetune)
+    seed_dir = run_dir / f"seed{cfg.seed}"
+    if seed_dir.exists() and not (cfg.resume or cfg.force):
+        raise UsageError(f"run folder {seed_dir} already exists; pass --resume to continue it or --force to replace it")
+    atomic_write_text(run_dir / "config.json", json.dumps(
+        {"transfer": asdict(cfg), "checkpoint": str(ckpt), "source_method": load_encoder(ckpt).meta["method"]},
+        indent=2, default=str) + "\n")
+    train(frozen, seed_dir / "transfer", resume=cfg.resume and (seed_dir / "transfer" / "snapshot.pt").exists(),
+          force=cfg.force)
+    baseline_eval = None
+    if cfg.baseline:
+        train(base, seed_dir / "baseline", resume=cfg.resume and (seed_dir / "baseline" / "snapshot.pt").exists(),
+              force=cfg.force)
+        baseline_eval = _read_eval(seed_dir / "baseline" / "eval.csv")
+    transfer_eval = _read_eval(seed_dir / "transfer" / "eval.csv")
+    plot = transfer_png(run_dir, f"{src} -> {dst} ({cfg.method} encoder, {'finetuned' if cfg.finetune else 'frozen'})")
+    return TransferResult(run_dir, transfer_eval, baseline_eval, plot, summary_table(transfer_eval, baseline_eval))
+
+
+def summary_table(transfer_eval: list[dict], baseline_eval: list[dict] | None) -> str:
+    """Return at the middle and at the final evaluation, for both agents."""
+    mid = transfer_eval[len(transfer_eval) // 2]
+    last = transfer_eval[-1]
+    lines = ["| agent | step | return (middle) | step | return (final) |", "|---|---|---|---|---|"]
+    lines.append(f"| transfer | {mid['step']} | {mid['return_mean']:.1f} | {last['step']} | {last['return_mean']:.1f} |")
+    if baseline_eval:
+        bm, bl = baseline_eval[len(baseline_eval) // 2], baseline_eval[-1]
+        lines.append(f"| scratch pixel-sac | {bm['step']} | {bm['return_mean']:.1f} | {bl['step']} | "
+                     f"{bl['return_mean']:.1f} |")
+    return "\n".join(lines)
+
+
+def seed_curves(run_dir: Path, agent: str) -> dict[int, list[dict]]:
+    """Eval tables of every ``seed<N>/<agent>/eval.csv`` under ``run_dir``."""
+    out = {}
+    for path in sorted(Path(run_dir).glob(f"seed*/{agent}/eval.csv")):
+        out[int(path.parent.parent.name[4:])] = _read_eval(path)
+    return out
+
+
+def mean_band(curves: list[list[dict]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Steps common to all curves, their mean return, and the half-width of a 95% t-interval."""
+    from scipy import stats
+
+    steps = sorted(set.intersection(*[{r["step"] for r in c} for c in curves]))
+    values = np.array([[{r["step"]: r["return_mean"] for r in c}[s] for s in steps] for c in curves])
+    mean = values.mean(axis=0)
+    if len(curves) < 2:
+        return np.array(steps), mean, np.zeros_like(mean)
+    half = stats.t.ppf(0.975, len(curves) - 1) * values.std(axis=0, ddof=1) / np.sqrt(len(curves))
+    return np.array(steps), mean, half
+
+
+def transfer_png(run_dir: Path, title: str) -> Path:
+    """Learning curves of transfer and baseline over every seed in ``run_dir``."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(7, 4.5), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    for agent, label in (("transfer", "frozen encoder + new SAC"), ("baseline", "pixel-sac from scratch")):
+        curves = seed_curves(run_dir, agent)
+        if not curves:
+            continue
+        steps, mean, half = mean_band(list(curves.values()))
+        ax.plot(steps, mean, label=f"{label} ({len(curves)} seed{'s' if len(curves) > 1 else ''})")
+        ax.fill_between(steps, mean - half, mean + half, alpha=0.25)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("eval return (mean of episodes)")
+    ax.set_title(title)
+    ax.legend()
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", metadata={"Software": None})
+    return atomic_write_bytes(Path(run_dir) / "transfer.png", buf.getvalue())

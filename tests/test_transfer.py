@@ -1,0 +1,117 @@
+"""`cody transfer`: the encoder stays frozen, the heads learn, bad pairs are refused."""
+
+from __future__ import annotations
+
+import copy
+import csv
+
+import pytest
+import torch
+from PIL import Image
+from typer.testing import CliRunner
+
+from cody_tools.train import Trainer
+from cody_cli.main import app
+from cody_tools.checkpoints import load_policy, load_snapshot
+from cody_tools.errors import UsageError
+from cody_tools.transfer import TransferConfig, check_pair, run_transfer
+
+TINY = dict(episode_length=80, init_steps=40, eval_every=80, eval_episodes=1, batch_size=8,
+            replay_capacity=1000, hidden_dim=32, tensorboard=False)
+runner = CliRunner()
+
+
+@pytest.fixture
+def initial_weights(monkeypatch):
+    """Record each run's actor and critic weights when training starts."""
+    seen = []
+    original = Trainer.run
+
+    def spy(self):
+        seen.append({"actor": copy.deepcopy(self.agent.actor.state_dict()),
+                     "critic": copy.deepcopy(self.agent.critic.state_dict())})
+        return original(self)
+
+    monkeypatch.setattr(Trainer, "run", spy)
+    return seen
+
+
+def transfer(smoke_run, tmp_path, **kw):
+    cfg = TransferConfig(src="cartpole-swingup", dst="cartpole-balance", ckpt=str(smoke_run / "encoder.pt"),
+                         steps=160, run_dir=str(tmp_path / "t"), progress=False, overrides=TINY, **kw)
+    return run_transfer(cfg)
+
+
+def differs(a: dict, b: dict) -> bool:
+    return any(not torch.equal(a[k], b[k]) for k in a)
+
+
+def test_frozen_encoder_is_bit_identical_and_heads_learn(smoke_run, tmp_path, initial_weights):
+    res = transfer(smoke_run, tmp_path)
+    source = torch.load(smoke_run / "encoder.pt", weights_only=True)["encoder"]
+    run = res.run_dir / "seed1" / "transfer"
+    trained = torch.load(run / "encoder.pt", weights_only=True)["encoder"]
+    assert source.keys() == trained.keys()
+    assert all(torch.equal(source[k], trained[k]) for k in source)
+    # the snapshot's target encoder is the frozen encoder too
+    snap = load_snapshot(run / "snapshot.pt")["agent"]["modules"]
+    assert all(torch.equal(source[k], snap["encoder_target"][k]) for k in source)
+    policy = load_policy(run / "policy.pt")
+    assert differs(initial_weights[0]["actor"], policy.actor.state_dict())
+    assert differs(initial_weights[0]["critic"], snap["critic"])
+    # the baseline trained its own encoder from scratch
+    base = torch.load(res.run_dir / "seed1" / "baseline" / "encoder.pt", weights_only=True)["encoder"]
+    assert any(not torch.equal(source[k], base[k]) for k in source)
+
+
+def test_finetune_changes_the_encoder(smoke_run, tmp_path):
+    res = transfer(smoke_run, tmp_path, finetune=True, baseline=False)
+    source = torch.load(smoke_run / "encoder.pt", weights_only=True)["encoder"]
+    tuned = torch.load(res.run_dir / "seed1" / "transfer" / "encoder.pt", weights_only=True)["encoder"]
+    assert any(not torch.equal(source[k], tuned[k]) for k in source)
+    assert res.baseline_eval is None
+
+
+def test_plot_and_summary_match_eval_csv(smoke_run, tmp_path):
+    res = transfer(smoke_run, tmp_path)
+    with Image.open(res.plot) as im:
+        im.verify()
+    assert res.plot.name == "transfer.png"
+    for agent, table in (("transfer", res.transfer_eval), ("baseline", res.baseline_eval)):
+        with (res.run_dir / "seed1" / agent / "eval.csv").open() as f:
+            rows = list(csv.DictReader(f))
+        assert [float(r["return_mean"]) for r in rows] == [t["return_mean"] for t in table]
+        assert f"{table[-1]['return_mean']:.1f}" in res.summary
+        assert f"{table[len(table) // 2]['return_mean']:.1f}" in res.summary
+
+
+def one_line_error(result, *needles):
+    assert result.exit_code == 2, result.output
+    lines = [ln for ln in result.output.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.output
+    for n in needles:
+        assert n in lines[0], (n, lines[0])
+
+
+def test_bad_pairs_are_one_line_errors(smoke_run, state_run, tmp_path):
+    ck = str(smoke_run / "encoder.pt")
+    one_line_error(runner.invoke(app, ["transfer", "--src", "cartpole-swingup", "--dst", "walker-rn", "--ckpt", ck]),
+                   "walker-rn", "walker-run")
+    one_line_error(runner.invoke(app, ["transfer", "--src", "cartpole-swingup", "--dst", "walker-run", "--ckpt", ck]),
+                   "crosses domains", "--allow-cross-domain")
+    one_line_error(runner.invoke(app, ["transfer", "--src", "cartpole-balance", "--dst", "cartpole-swingup",
+                                       "--ckpt", ck]), "cartpole-swingup", "not on --src cartpole-balance")
+    one_line_error(runner.invoke(app, ["transfer", "--src", "cartpole-swingup", "--dst", "cartpole-balance",
+                                       "--ckpt", str(state_run / "encoder.pt")]), "state-sac", "no pixel encoder")
+
+
+def test_missing_default_checkpoint_prints_train_command(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(UsageError, match="cody train --task walker-walk --method cody --seed 3"):
+        check_pair(TransferConfig(src="walker-walk", dst="walker-run", seed=3))
+
+
+def test_existing_transfer_folder_is_not_overwritten(smoke_run, tmp_path):
+    transfer(smoke_run, tmp_path, baseline=False)
+    with pytest.raises(UsageError, match="already exists"):
+        transfer(smoke_run, tmp_path, baseline=False)
