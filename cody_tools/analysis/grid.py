@@ -28,15 +28,17 @@ _DIRECT_ENTRIES = 160_000
 # Epsilon schedules of the auction, in squared grid units (adjacent centres are >= 1 apart):
 # from the marginal prices on the coarsest grid, and from the upsampled coarser prices.
 _FULL_EPS = (100.0, 10.0, 1.0)
-_REFINE_EPS = (20.0, 4.0, 1.0)
+_REFINE_EPS = (20.0, 4.0, 1.0, 0.25)
 # The coarse-to-fine recursion stops at grids smaller than this.
 _COARSEST_CELLS = 400
 # Candidate cells kept per bidder.
 _CANDIDATES = 64
-# A phase ends once fewer than this fraction of bidders is unassigned ...
+# A phase but the last ends once fewer than this fraction of bidders is unassigned; the
+# last one ends when all are assigned (a free bidder costs the exact solver a long search).
 _STOP_FRACTION = 0.01
-# ... or after this many rounds (guards against slow price wars).
+# A phase ends after this many rounds anyway (guards against slow price wars).
 _MAX_ROUNDS = 400
+_MAX_ROUNDS_LAST = 2000
 # Rows per block when scanning the dense cost matrix (bounds temporary memory).
 _BLOCK_ENTRIES = 1 << 22
 
@@ -317,14 +319,16 @@ def _auction(cost: np.ndarray, prices: np.ndarray, schedule: tuple[float, ...]) 
     bidders = _Bidders(cost, prices, min(_CANDIDATES, n - 1))
     owner = np.full(n, -1, dtype=np.int64)   # cell -> bidder
     held = np.full(n, -1, dtype=np.int64)    # bidder -> cell
-    for eps in schedule:
+    for phase, eps in enumerate(schedule):
         has = np.flatnonzero(held >= 0)
         unhappy = has[cost[has, held[has]] + prices[held[has]] > bidders.best_min(has) + eps]
         owner[held[unhappy]] = -1
         held[unhappy] = -1
         free = np.flatnonzero(held < 0)
-        for _ in range(_MAX_ROUNDS):
-            if len(free) < max(1, _STOP_FRACTION * n):
+        last = phase == len(schedule) - 1
+        enough = 1 if last else max(1, _STOP_FRACTION * n)
+        for _ in range(_MAX_ROUNDS_LAST if last else _MAX_ROUNDS):
+            if len(free) < enough:
                 break
             free = _bid_round(bidders, free, eps, owner, held)
 

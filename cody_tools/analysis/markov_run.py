@@ -27,6 +27,9 @@ METRIC_LABELS = {
 }
 
 
+Y_CLIP = 1.5  # the metrics live near [0, 1]; larger values are written on their bars
+
+
 @dataclass
 class MarkovConfig:
     """Options of ``run_markov`` (and `cody markov`)."""
@@ -153,11 +156,16 @@ def markov_png(rows: list[dict[str, Any]], path: Path) -> Path:
         for k in keys:
             m = r["metrics"][k]
             v = np.nan if m is None else m["value"]
+            shown = m is not None and abs(v) <= Y_CLIP
             vals.append(v)
-            lo.append(0 if m is None else v - m["low"])
-            hi.append(0 if m is None else m["high"] - v)
+            lo.append(v - m["low"] if shown else 0)
+            hi.append(m["high"] - v if shown else 0)
         x = np.arange(len(keys)) + (i - (len(rows) - 1) / 2) * width
-        ax.bar(x, vals, width, yerr=[lo, hi], capsize=3, label=_label(r))
+        ax.bar(x, np.clip(vals, -Y_CLIP, Y_CLIP), width, yerr=[lo, hi], capsize=3, label=_label(r))
+        for xi, v in zip(x, vals):
+            if np.isfinite(v) and abs(v) > Y_CLIP:  # off the scale: print the value on the bar
+                ax.text(xi, np.sign(v) * Y_CLIP, f"{v:.3g}", ha="center", va="bottom", fontsize=7)
+    ax.set_ylim(-0.2, Y_CLIP * 1.08)
     ax.set_xticks(np.arange(len(keys)), [METRIC_LABELS[k] for k in keys], fontsize=8)
     ax.axhline(0, color="black", linewidth=0.5)
     ax.set_title(f"Markov metrics on held-out episodes ({rows[0]['model']} regressors, 95% intervals)")
