@@ -7,7 +7,9 @@ import os
 import typer
 
 from .bench_cmd import register as register_bench
+from .browse_cmd import register as register_browse
 from .markov_cmd import register as register_markov
+from .sweep_cmd import register as register_sweep
 from .train_cmd import register as register_train
 from .transfer_cmd import register as register_transfer
 from .tsne_cmd import register as register_tsne
@@ -19,6 +21,8 @@ register_bench(app)
 register_tsne(app)
 register_markov(app)
 register_transfer(app)
+register_browse(app)
+register_sweep(app)
 
 
 @app.callback()

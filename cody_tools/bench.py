@@ -7,8 +7,6 @@ the same run.
 
 from __future__ import annotations
 
-import os
-import platform
 import statistics
 import time
 from dataclasses import dataclass, field
@@ -20,7 +18,7 @@ import torch
 from .agent import Agent
 from .augment import random_shift
 from .config import make_config
-from .device import resolve_device
+from .device import device_name, resolve_device
 from .envs import get_task, make_env
 from .errors import UsageError
 from .methods import METHODS, get_method
@@ -185,19 +183,6 @@ def run_bench(cfg: BenchConfig, progress: Callable[[str], None] | None = None) -
 def _prefixed(stats: dict[str, float], prefix: str) -> dict[str, float]:
     keys = ("median", "p25", "p75", "min", "max")
     return {f"{prefix}_{k}": round(float(stats[k]), 3) for k in keys}
-
-
-def device_name(device: torch.device) -> str:
-    """A readable name of the device: the GPU's name, or the CPU model and core count."""
-    if device.type == "cuda":
-        return torch.cuda.get_device_name(device)
-    model = platform.processor() or platform.machine()
-    try:
-        with open("/proc/cpuinfo") as f:
-            model = next(ln.split(":", 1)[1].strip() for ln in f if ln.startswith("model name"))
-    except (OSError, StopIteration):
-        pass
-    return f"{model} ({os.cpu_count()} cores)"
 
 
 def format_table(result: dict[str, Any]) -> str:

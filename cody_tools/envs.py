@@ -19,6 +19,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from .errors import UsageError
+
 __all__ = [
     "ALIASES",
     "TASKS",
@@ -72,7 +74,7 @@ TASKS: dict[str, TaskSpec] = {
 ALIASES: dict[str, str] = {"ball-in-cup-catch": "ball_in_cup-catch"}
 
 
-class UnknownTaskError(ValueError):
+class UnknownTaskError(UsageError):
     """Raised by :func:`get_task` for a name that is neither a task nor an alias."""
 
 

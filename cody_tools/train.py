@@ -19,7 +19,7 @@ from .agent import Agent
 from .checkpoints import (ENCODER_FORMAT, encoder_arch, load_snapshot, read_checkpoint, save_encoder,
                           save_policy, save_snapshot)
 from .config import TrainConfig, config_from_dict
-from .device import resolve_device
+from .device import device_name, resolve_device
 from .envs import DMCEnv, TaskSpec, get_task, make_env
 from .errors import NonFiniteLossError, UsageError
 from .fileio import atomic_write_text
@@ -341,6 +341,10 @@ def train(cfg: TrainConfig, run_dir: str | Path | None = None, *, resume: bool =
     if resume:
         resolved = check_resume_config(load_run_config(run_dir), resolved)
     atomic_write_text(run_dir / "config.json", resolved.to_json() + "\n")
+    device = resolve_device(resolved.device)
+    atomic_write_text(run_dir / "run_info.json", json.dumps(
+        {"device": str(device), "device_name": device_name(device), "torch": str(torch.__version__),
+         "cody_tools": __version__, "threads": torch.get_num_threads()}, indent=2) + "\n")
     trainer = Trainer(resolved, run_dir, resume, callback)
     try:
         return trainer.run()

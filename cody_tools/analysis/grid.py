@@ -351,3 +351,4 @@ def _bid_round(bidders: _Bidders, free: np.ndarray, eps: float, owner: np.ndarra
     lost = np.ones(len(free), dtype=bool)
     lost[win] = False
     return np.concatenate([free[lost], evicted])
+

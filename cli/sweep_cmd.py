@@ -1,0 +1,74 @@
+"""`cody sweep` (a grid of runs on Ray) and `cody report` (tables and curves of a sweep root)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Optional
+
+import typer
+
+from cody_tools.errors import UsageError
+from cody_tools.report import make_report
+from cody_tools.sweep import SweepConfig, parse_seeds, run_sweep, status_table, summarize
+
+from .common import handle_errors
+
+
+def _names(text: str) -> list[str]:
+    return [t.strip() for t in text.split(",") if t.strip()]
+
+
+@handle_errors
+def sweep_command(
+    tasks: str = typer.Option(..., help="Comma-separated tasks, e.g. cartpole-swingup,walker-walk."),
+    methods: str = typer.Option(..., help="Comma-separated methods, e.g. cody,curl,pixel-sac."),
+    seeds: str = typer.Option("1-5", help="Seeds: 1-5, or 1,2,3."),
+    steps: Optional[int] = typer.Option(None, help="Environment steps per run (default: the preset's)."),
+    preset: str = typer.Option("paper", help="paper or smoke."),
+    root: Optional[Path] = typer.Option(None, help="Sweep folder (default: checkpoints/sweeps/<name>)."),
+    address: Optional[str] = typer.Option(None, help="auto or ray://HOST:PORT to join a cluster (default: start Ray locally)."),
+    gpus_per_run: float = typer.Option(0.0, help="GPUs per run; fractions share a card (e.g. 0.5)."),
+    cpus_per_run: float = typer.Option(2.0, help="CPUs per run."),
+    max_concurrent: Optional[int] = typer.Option(None, help="At most this many runs at once."),
+) -> None:
+    """Train every task x method x seed as Ray tasks; finished runs are skipped, interrupted ones resumed."""
+    from rich.console import Console
+    from rich.live import Live
+
+    cfg = SweepConfig(tasks=_names(tasks), methods=_names(methods), seeds=parse_seeds(seeds), steps=steps,
+                      preset=preset, root=str(root) if root else None, address=address,
+                      gpus_per_run=gpus_per_run, cpus_per_run=cpus_per_run, max_concurrent=max_concurrent)
+    if max_concurrent is not None and max_concurrent < 1:
+        raise UsageError(f"--max-concurrent must be at least 1, got {max_concurrent}")
+    console = Console(stderr=True)
+    with Live(console=console, refresh_per_second=2) as live:
+        root_dir, specs = run_sweep(cfg, on_update=lambda s: live.update(status_table(s)))
+    typer.echo(summarize(specs))
+    typer.echo(f"sweep folder: {root_dir} (sweep.json); make the tables with: cody report {root_dir}")
+    if any(s.state == "failed" for s in specs):
+        raise typer.Exit(1)
+
+
+@handle_errors
+def report_command(
+    root: Path = typer.Argument(..., help="Folder to search for run folders (config.json + eval.csv)."),
+    at: str = typer.Option("100000,500000", help="Comma-separated env steps of the table."),
+    out: Optional[Path] = typer.Option(None, help="Output folder (default: ROOT/report)."),
+    paper: bool = typer.Option(True, "--paper/--no-paper", help="Show the paper's numbers beside ours."),
+) -> None:
+    """Tables (mean +- standard error over seeds), curves per task, and compute per method."""
+    try:
+        steps = [int(s) for s in _names(at)]
+    except ValueError:
+        raise UsageError(f"--at '{at}' is not a comma-separated list of env steps") from None
+    result = make_report(root, steps, out, paper)
+    typer.echo(result.markdown)
+    typer.echo(f"\ntable:   {result.table_md}, {result.table_csv}")
+    typer.echo(f"curves:  {', '.join(str(c) for c in result.curves)}")
+    typer.echo(f"compute: {result.compute_md}")
+
+
+def register(app: typer.Typer) -> None:
+    """Add `sweep` and `report` to the app."""
+    app.command("sweep")(sweep_command)
+    app.command("report")(report_command)

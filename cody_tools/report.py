@@ -1,0 +1,241 @@
+"""`cody report`: tables, curves and compute figures from every run folder under a root."""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import math
+from collections import defaultdict
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from .errors import UsageError
+from .fileio import atomic_write_bytes, atomic_write_text
+from .paper import paper_value
+
+
+@dataclass
+class Run:
+    """One run folder: its task, method label, seed, evaluations and compute."""
+
+    path: Path
+    task: str
+    method: str
+    seed: int
+    evals: list[tuple[int, float]]          # (env step, mean return)
+    seconds_per_1k: float | None = None
+    device: str = "unknown"
+
+
+@dataclass
+class Cell:
+    """One (task, method, step) entry of the table."""
+
+    mean: float | None
+    se: float | None
+    n: int
+    wanted: int
+    missing: list[str] = field(default_factory=list)   # run folders without an eval at or before the step
+
+
+def _method_label(cfg: dict, path: Path) -> str:
+    # a transfer run trains pixel-sac heads on a loaded encoder
+    if cfg.get("encoder_init"):
+        src = Path(cfg["encoder_init"]).parent.name
+        return f"transfer[{'finetuned' if not cfg.get('freeze_encoder', True) else 'frozen'} {src}]"
+    if path.name == "baseline" and path.parent.name.startswith("seed"):
+        return "pixel-sac (transfer baseline)"
+    return cfg["method"]
+
+
+def _read_evals(path: Path) -> list[tuple[int, float]]:
+    with path.open(newline="") as f:
+        return [(int(r["step"]), float(r["return_mean"])) for r in csv.DictReader(f)]
+
+
+def _compute(run: Path) -> float | None:
+    path = run / "train.csv"
+    if not path.is_file():
+        return None
+    with path.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows or float(rows[-1]["step"]) <= 0:
+        return None
+    return float(rows[-1]["wall_time"]) / float(rows[-1]["step"]) * 1000.0
+
+
+def find_runs(root: Path) -> list[Run]:
+    """Every folder under ``root`` that holds config.json and eval.csv."""
+    runs = []
+    for evals in sorted(Path(root).rglob("eval.csv")):
+        folder = evals.parent
+        if not (folder / "config.json").is_file():
+            continue
+        cfg = json.loads((folder / "config.json").read_text())
+        if "task" not in cfg or "method" not in cfg:
+            continue
+        info = folder / "run_info.json"
+        device = json.loads(info.read_text()).get("device_name", "unknown") if info.is_file() else "unknown"
+        runs.append(Run(folder, cfg["task"], _method_label(cfg, folder), int(cfg.get("seed", 0)),
+                        _read_evals(evals), _compute(folder), device))
+    return runs
+
+
+def value_at(evals: list[tuple[int, float]], step: int) -> float | None:
+    """The return of the last evaluation at or before ``step`` (None if there is none)."""
+    before = [v for s, v in evals if s <= step]
+    return before[-1] if before else None
+
+
+def reached(evals: list[tuple[int, float]], step: int, tolerance: int = 0) -> bool:
+    """Whether the run evaluated at (or within ``tolerance`` below) ``step``."""
+    return any(step - tolerance <= s <= step for s, _ in evals)
+
+
+def table(runs: list[Run], steps: list[int]) -> dict[tuple[str, str], dict[int, Cell]]:
+    """Mean and standard error over seeds of the return at each step, per (task, method)."""
+    groups: dict[tuple[str, str], list[Run]] = defaultdict(list)
+    for r in runs:
+        groups[(r.task, r.method)].append(r)
+    out = {}
+    for key, group in sorted(groups.items()):
+        out[key] = {}
+        for step in steps:
+            vals, missing = [], []
+            for r in group:
+                v = value_at(r.evals, step)
+                if not reached(r.evals, step, tolerance=max(1, step // 100)):
+                    missing.append(str(r.path))
+                if v is not None:
+                    vals.append(v)
+            mean = float(np.mean(vals)) if vals else None
+            se = float(np.std(vals, ddof=1) / math.sqrt(len(vals))) if len(vals) > 1 else (0.0 if vals else None)
+            out[key][step] = Cell(mean, se, len(vals), len(group), missing)
+    return out
+
+
+def _fmt(cell: Cell) -> str:
+    if cell.mean is None:
+        return "missing"
+    mark = " *" if cell.missing else ""
+    return f"{cell.mean:.0f} +- {cell.se:.0f} (n={cell.n}){mark}"
+
+
+def table_markdown(tab: dict, steps: list[int], paper: bool) -> str:
+    """The table as Markdown, the paper's numbers beside ours when ``paper``."""
+    head = ["task", "method"]
+    for s in steps:
+        head.append(f"{s // 1000}K")
+        if paper:
+            head.append(f"paper {s // 1000}K")
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for (task, method), cells in tab.items():
+        row = [task, method]
+        for s in steps:
+            row.append(_fmt(cells[s]))
+            if paper:
+                pv = paper_value(task, method, s)
+                row.append(f"{pv[0]:.0f} +- {pv[1]:.0f}" if pv else "")
+        lines.append("| " + " | ".join(row) + " |")
+    if any(c.missing for cells in tab.values() for c in cells.values()):
+        lines.append("\n\\* some runs have no evaluation at this step yet; the value uses their last "
+                     "evaluation before it (see `missing` in table.csv).")
+    return "\n".join(lines)
+
+
+def table_csv(tab: dict, steps: list[int]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["task", "method", "step", "mean", "se", "n_seeds", "n_runs", "missing", "paper_mean", "paper_se"])
+    for (task, method), cells in tab.items():
+        for s in steps:
+            c, pv = cells[s], paper_value(task, method, s)
+            w.writerow([task, method, s, "" if c.mean is None else c.mean, "" if c.se is None else c.se,
+                        c.n, c.wanted, ";".join(c.missing), pv[0] if pv else "", pv[1] if pv else ""])
+    return buf.getvalue()
+
+
+def compute_markdown(runs: list[Run]) -> str:
+    """Seconds per 1000 env steps (train.csv wall time, evaluations included) per task and method."""
+    groups: dict[tuple[str, str], list[Run]] = defaultdict(list)
+    for r in runs:
+        if r.seconds_per_1k is not None:
+            groups[(r.task, r.method)].append(r)
+    lines = ["| task | method | s / 1000 env steps | runs | device |", "|---|---|---|---|---|"]
+    for (task, method), group in sorted(groups.items()):
+        secs = [r.seconds_per_1k for r in group]
+        devices = ", ".join(sorted({r.device for r in group}))
+        lines.append(f"| {task} | {method} | {np.mean(secs):.1f} | {len(group)} | {devices} |")
+    return "\n".join(lines)
+
+
+def curves_png(runs: list[Run], task: str, path: Path) -> Path:
+    """Mean and 95% confidence band (t over seeds) of the eval return per method."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from scipy import stats
+
+    fig = Figure(figsize=(7, 4.5), dpi=100)
+    FigureCanvasAgg(fig)
+    ax = fig.add_subplot()
+    by_method: dict[str, list[Run]] = defaultdict(list)
+    for r in runs:
+        if r.task == task:
+            by_method[r.method].append(r)
+    for method, group in sorted(by_method.items()):
+        steps = sorted(set.intersection(*[{s for s, _ in r.evals} for r in group]))
+        if not steps:
+            continue
+        vals = np.array([[dict(r.evals)[s] for s in steps] for r in group])
+        mean = vals.mean(axis=0)
+        half = (stats.t.ppf(0.975, len(group) - 1) * vals.std(axis=0, ddof=1) / np.sqrt(len(group))
+                if len(group) > 1 else np.zeros_like(mean))
+        ax.plot(steps, mean, label=f"{method} (n={len(group)})")
+        ax.fill_between(steps, mean - half, mean + half, alpha=0.2)
+    ax.set_xlabel("environment steps")
+    ax.set_ylabel("eval return")
+    ax.set_title(task)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", metadata={"Software": None})
+    return atomic_write_bytes(path, buf.getvalue())
+
+
+@dataclass
+class ReportResult:
+    """What ``make_report`` wrote, and the table it printed."""
+
+    table_md: Path
+    table_csv: Path
+    compute_md: Path
+    curves: list[Path]
+    markdown: str
+
+
+def make_report(root: str | Path, at: list[int] | None = None, out: str | Path | None = None,
+                paper: bool = True) -> ReportResult:
+    """Read every run under ``root`` and write table.md, table.csv, curves_<task>.png, compute.md.
+
+    Raises:
+        UsageError: ``root`` missing or holding no run folders, or a step below 1.
+    """
+    root = Path(root)
+    steps = sorted(at or [100_000, 500_000])
+    if not root.is_dir():
+        raise UsageError(f"{root} is not a folder")
+    if any(s < 1 for s in steps):
+        raise UsageError(f"--at steps must be positive, got {steps}")
+    runs = find_runs(root)
+    if not runs:
+        raise UsageError(f"no run folders (config.json + eval.csv) under {root}")
+    out = Path(out) if out else root / "report"
+    tab = table(runs, steps)
+    md = table_markdown(tab, steps, paper)
+    curves = [curves_png(runs, task, out / f"curves_{task}.png") for task in sorted({r.task for r in runs})]
+    return ReportResult(atomic_write_text(out / "table.md", md + "\n"),
+                        atomic_write_text(out / "table.csv", table_csv(tab, steps)),
+                        atomic_write_text(out / "compute.md", compute_markdown(runs) + "\n"), curves, md)

@@ -1,0 +1,214 @@
+"""`cody sweep`: a grid of training runs (tasks x methods x seeds) as Ray tasks.
+
+Each run is one Ray task that calls the same ``train()`` as `cody train` and writes the usual
+run folder under the sweep root. Finished runs are skipped; interrupted ones resume from
+their snapshot; a failed run is reported with its error and log, and the others go on.
+"""
+
+from __future__ import annotations
+
+import json
+import traceback
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+from .config import make_config
+from .envs import get_task
+from .errors import UsageError
+from .fileio import atomic_write_text
+from .methods import get_method
+
+STATES = ("pending", "running", "done", "skipped", "failed")
+
+
+@dataclass
+class SweepConfig:
+    """Options of ``run_sweep`` (and `cody sweep`)."""
+
+    tasks: list[str]
+    methods: list[str]
+    seeds: list[int]
+    steps: int | None = None
+    preset: str = "paper"
+    root: str | None = None
+    address: str | None = None
+    gpus_per_run: float = 0.0
+    cpus_per_run: float = 2.0
+    max_concurrent: int | None = None
+    overrides: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass
+class RunSpec:
+    """One run of the grid and its state."""
+
+    task: str
+    method: str
+    seed: int
+    run_dir: str
+    state: str = "pending"
+    error: str = ""
+    log: str = ""
+    step: int = 0
+    last_eval: float | None = None
+
+
+def parse_seeds(text: str) -> list[int]:
+    """'1-5' -> [1..5]; '1,3,7' -> [1, 3, 7]; mixtures like '1-3,9' work too."""
+    seeds: list[int] = []
+    try:
+        for part in text.split(","):
+            part = part.strip()
+            if "-" in part:
+                lo, hi = (int(x) for x in part.split("-", 1))
+                if hi < lo:
+                    raise ValueError
+                seeds += range(lo, hi + 1)
+            elif part:
+                seeds.append(int(part))
+    except ValueError:
+        raise UsageError(f"seeds '{text}' are not a list like 1-5 or 1,2,3") from None
+    if not seeds:
+        raise UsageError(f"seeds '{text}' name no seed")
+    return list(dict.fromkeys(seeds))
+
+
+def default_root(cfg: SweepConfig) -> Path:
+    name = f"{'+'.join(cfg.tasks)}_{'+'.join(cfg.methods)}_s{cfg.seeds[0]}-{cfg.seeds[-1]}_{cfg.preset}"
+    return Path("checkpoints") / "sweeps" / name
+
+
+def plan(cfg: SweepConfig) -> tuple[Path, list[RunSpec]]:
+    """Validate the grid and list its runs (task-major)."""
+    tasks = [get_task(t).name for t in cfg.tasks]
+    for m in cfg.methods:
+        get_method(m)
+    make_config(cfg.preset, **cfg.overrides)  # unknown preset or field: an error before anything starts
+    if cfg.cpus_per_run <= 0 or cfg.gpus_per_run < 0:
+        raise UsageError(f"--cpus-per-run must be > 0 and --gpus-per-run >= 0, got {cfg.cpus_per_run}, "
+                         f"{cfg.gpus_per_run}")
+    root = Path(cfg.root) if cfg.root else default_root(cfg)
+    specs = [RunSpec(t, m, s, str(root / f"{t}-{m}-seed{s}")) for t in tasks for m in cfg.methods for s in cfg.seeds]
+    return root, specs
+
+
+def run_status(run_dir: Path, steps: int) -> tuple[str, int, float | None]:
+    """('done' | 'partial' | 'new', env step of the snapshot, last eval return) of a run folder."""
+    eval_csv = run_dir / "eval.csv"
+    last_step, last_eval = 0, None
+    if eval_csv.is_file():
+        lines = [ln for ln in eval_csv.read_text().splitlines()[1:] if ln.strip()]
+        if lines:
+            last_step, last_eval = int(float(lines[-1].split(",")[0])), float(lines[-1].split(",")[1])
+    if (run_dir / "encoder.pt").is_file() and last_step >= steps:
+        return "done", last_step, last_eval
+    if (run_dir / "snapshot.pt").is_file():
+        return "partial", last_step, last_eval
+    return "new", 0, None
+
+
+def train_one(cfg_dict: dict[str, Any], run_dir: str) -> dict[str, Any]:
+    """Body of one Ray task: train (or resume) one run, logging to ``<run_dir>/sweep.log``."""
+    import contextlib
+    import os
+
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    from .config import TrainConfig
+    from .train import train
+
+    cfg = TrainConfig(**cfg_dict)
+    path = Path(run_dir)
+    path.mkdir(parents=True, exist_ok=True)
+    log = path / "sweep.log"
+    with log.open("a") as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
+        try:
+            resume = (path / "snapshot.pt").is_file()
+            train(cfg, path, resume=resume, force=not resume)
+            return {"state": "done", "error": "", "log": str(log)}
+        except Exception as exc:  # reported; the other runs go on
+            traceback.print_exc(file=f)
+            return {"state": "failed", "error": f"{type(exc).__name__}: {exc}", "log": str(log)}
+
+
+def _write_sweep_json(root: Path, cfg: SweepConfig, specs: list[RunSpec]) -> None:
+    atomic_write_text(root / "sweep.json", json.dumps(
+        {"grid": asdict(cfg), "runs": [asdict(s) for s in specs]}, indent=2, default=str) + "\n")
+
+
+def _refresh(spec: RunSpec, steps: int) -> None:
+    _, spec.step, spec.last_eval = run_status(Path(spec.run_dir), steps)
+
+
+def run_sweep(cfg: SweepConfig, on_update: Callable[[list[RunSpec]], None] | None = None,
+              poll_s: float = 2.0) -> tuple[Path, list[RunSpec]]:
+    """Run the grid on Ray (local, or the cluster at ``cfg.address``) and return each run's state.
+
+    Raises:
+        UsageError: bad grid options.
+    """
+    import ray
+
+    root, specs = plan(cfg)
+    root.mkdir(parents=True, exist_ok=True)
+    configs = {}
+    for spec in specs:
+        tc = make_config(cfg.preset, task=spec.task, method=spec.method, seed=spec.seed, steps=cfg.steps,
+                         progress=False, **cfg.overrides)
+        configs[spec.run_dir] = tc
+        status, spec.step, spec.last_eval = run_status(Path(spec.run_dir), tc.steps)
+        if status == "done":
+            spec.state = "skipped"
+    _write_sweep_json(root, cfg, specs)
+    todo = [s for s in specs if s.state == "pending"]
+    if todo:
+        if not ray.is_initialized():
+            if cfg.address:
+                ray.init(address=cfg.address, include_dashboard=False, log_to_driver=False)
+            else:
+                ray.init(include_dashboard=False, log_to_driver=False)
+        remote = ray.remote(num_cpus=cfg.cpus_per_run, num_gpus=cfg.gpus_per_run)(train_one)
+        limit = cfg.max_concurrent or len(todo)
+        waiting, running = list(todo), {}
+        while waiting or running:
+            while waiting and len(running) < limit:
+                spec = waiting.pop(0)
+                spec.state = "running"
+                running[remote.remote(configs[spec.run_dir].to_dict(), spec.run_dir)] = spec
+            done, _ = ray.wait(list(running), num_returns=1, timeout=poll_s)
+            for ref in done:
+                spec = running.pop(ref)
+                out = ray.get(ref)
+                spec.state, spec.error, spec.log = out["state"], out["error"], out["log"]
+            for spec in specs:
+                if spec.state == "running" or spec in todo:
+                    _refresh(spec, configs[spec.run_dir].steps)
+            _write_sweep_json(root, cfg, specs)
+            if on_update is not None:
+                on_update(specs)
+    elif on_update is not None:
+        on_update(specs)
+    _write_sweep_json(root, cfg, specs)
+    return root, specs
+
+
+def status_table(specs: list[RunSpec]):
+    """A rich Table of the runs: task, method, seed, state, step, last eval."""
+    from rich.table import Table
+
+    t = Table(title="sweep")
+    for col in ("task", "method", "seed", "state", "env step", "last eval"):
+        t.add_column(col)
+    colors = {"done": "green", "skipped": "cyan", "failed": "red", "running": "yellow", "pending": "white"}
+    for s in specs:
+        t.add_row(s.task, s.method, str(s.seed), f"[{colors[s.state]}]{s.state}[/]", str(s.step),
+                  "-" if s.last_eval is None else f"{s.last_eval:.1f}")
+    return t
+
+
+def summarize(specs: list[RunSpec]) -> str:
+    """One line of counts, then one line per failed run with its error and log."""
+    counts = {st: sum(s.state == st for s in specs) for st in STATES}
+    lines = [", ".join(f"{n} {st}" for st, n in counts.items() if n)]
+    lines += [f"failed: {s.run_dir}: {s.error} (log: {s.log})" for s in specs if s.state == "failed"]
+    return "\n".join(lines)

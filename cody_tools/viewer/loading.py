@@ -1,0 +1,70 @@
+"""Building the browser's state: checkpoints checked, rollouts collected once, latents projected."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from ..analysis.rollouts import checkpoint_path, collect, encode_rollouts, require_pixels
+from ..checkpoints import LoadedEncoder, load_encoder
+from ..errors import UsageError
+from .config import BrowseConfig
+from .projection import project
+from .state import CheckpointView, ViewerState
+
+
+def load_checkpoints(paths: list[str]) -> list[tuple[Path, LoadedEncoder]]:
+    """Load every encoder; refuse state-sac checkpoints and checkpoints of different tasks or image sizes.
+
+    Raises:
+        CheckpointError: a file that is not a cody checkpoint.
+        UsageError: state-sac, mixed tasks, or mixed image sizes.
+    """
+    loaded = []
+    for p in paths:
+        path = checkpoint_path(p)
+        enc = load_encoder(path)
+        require_pixels(enc, path)
+        loaded.append((path, enc))
+    tasks = {enc.meta["task"] for _, enc in loaded}
+    if len(tasks) > 1:
+        listing = ", ".join(f"{path} ({enc.meta['task']})" for path, enc in loaded)
+        raise UsageError(f"checkpoints must share one task to share observations, got: {listing}")
+    sizes = {tuple(enc.meta["obs_shape"][1:]) for _, enc in loaded}
+    if len(sizes) > 1:
+        raise UsageError(f"checkpoints must share one image size, got: {', '.join(sorted(map(str, sizes)))}")
+    return loaded
+
+
+def view_names(loaded: list[tuple[Path, LoadedEncoder]]) -> list[str]:
+    """Unique dropdown labels: run folder, method and training step."""
+    names: list[str] = []
+    for path, enc in loaded:
+        base = f"{path.parent.name} ({enc.meta.get('method', '?')} @ {enc.meta.get('env_step', '?')})"
+        name, n = base, 2
+        while name in names:
+            name, n = f"{base} #{n}", n + 1
+        names.append(name)
+    return names
+
+
+def build_state(cfg: BrowseConfig, loaded: list[tuple[Path, LoadedEncoder]] | None = None) -> ViewerState:
+    """Collect (or reuse cached) rollouts with the first checkpoint, encode them with the others, project.
+
+    Args:
+        cfg: the options (validated here).
+        loaded: the result of ``load_checkpoints(cfg.checkpoints)`` when already at hand.
+    """
+    cfg.validate()
+    loaded = loaded if loaded is not None else load_checkpoints(cfg.checkpoints)
+    first_path, _ = loaded[0]
+    rollouts = collect(first_path, episodes=cfg.episodes, policy=cfg.policy, seed=cfg.seed,
+                       show_progress=cfg.show_progress)
+    views: list[CheckpointView] = []
+    reference = None
+    for i, ((_, enc), name) in enumerate(zip(loaded, view_names(loaded))):
+        latents = rollouts.latents if i == 0 else encode_rollouts(rollouts, enc)
+        points = project(latents, cfg.projection, cfg.seed, reference)
+        reference = points if reference is None else reference
+        views.append(CheckpointView(name, latents, points))
+    return ViewerState(rollouts, views, k=cfg.neighbours, coloring=cfg.coloring,
+                       task=str(loaded[0][1].meta["task"]), projection=cfg.projection)

@@ -1,0 +1,162 @@
+"""`cody sweep` on a local Ray and `cody report` on hand-made and swept run folders."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image
+from typer.testing import CliRunner
+
+from cody_cli.main import app
+from cody_tools import train
+from cody_tools.config import make_config
+from cody_tools.train import resolve_task_settings
+from cody_tools.errors import UsageError
+from cody_tools.report import make_report
+from cody_tools.sweep import SweepConfig, parse_seeds, run_sweep
+from helpers import TINY_NETS, tiny_config
+
+TINY = dict(episode_length=80, init_steps=40, eval_every=160, eval_episodes=1, batch_size=8,
+            replay_capacity=1000, tensorboard=False, **TINY_NETS)
+
+
+def rows(path: Path) -> list[dict]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def ray_local():
+    import ray
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    yield
+    ray.shutdown()
+
+
+def sweep_cfg(root: Path, **kw) -> SweepConfig:
+    return SweepConfig(tasks=["cartpole-swingup"], methods=["pixel-sac"], seeds=[1, 2], steps=320,
+                       root=str(root), cpus_per_run=1, overrides=TINY, **kw)
+
+
+@pytest.mark.slow
+def test_sweep_runs_then_skips_then_resumes(ray_local, tmp_path):
+    root = tmp_path / "sweep"
+    # seed 2 was interrupted mid-way before the sweep: it must finish from its snapshot
+    partial = root / "cartpole-swingup-pixel-sac-seed2"
+
+    class Stop(Exception):
+        pass
+
+    def stop(step):
+        if step >= 240:
+            raise Stop
+
+    with pytest.raises(Stop):
+        train(tiny_config("pixel-sac", seed=2, steps=320, eval_every=160, tensorboard=False), partial,
+              callback=stop)
+    assert json.loads((partial / "config.json").read_text())["steps"] == 320
+    _, specs = run_sweep(sweep_cfg(root))
+    assert [s.state for s in specs] == ["done", "done"], [s.error for s in specs]
+    for s in specs:
+        steps = [int(r["step"]) for r in rows(Path(s.run_dir) / "train.csv")]
+        assert steps == [80, 160, 240, 320], s.run_dir
+        assert [int(r["step"]) for r in rows(Path(s.run_dir) / "eval.csv")] == [0, 160, 320]
+    state = json.loads((root / "sweep.json").read_text())
+    assert state["grid"]["seeds"] == [1, 2] and [r["state"] for r in state["runs"]] == ["done", "done"]
+    # a second invocation skips both
+    _, again = run_sweep(sweep_cfg(root))
+    assert [s.state for s in again] == ["skipped", "skipped"]
+
+
+@pytest.mark.slow
+def test_failed_run_is_reported_and_others_go_on(ray_local, tmp_path):
+    root = tmp_path / "sweep"
+    bad = root / "cartpole-swingup-pixel-sac-seed1"
+    bad.mkdir(parents=True)
+    (bad / "snapshot.pt").write_text("corrupt")  # resume of this run must fail
+    cfg = make_config("paper", task="cartpole-swingup", method="pixel-sac", seed=1, steps=320, progress=False, **TINY)
+    (bad / "config.json").write_text(resolve_task_settings(cfg)[2].to_json())
+    _, specs = run_sweep(sweep_cfg(root))
+    states = {s.seed: s for s in specs}
+    assert states[1].state == "failed" and "snapshot.pt" in states[1].error
+    assert Path(states[1].log).is_file() and "Traceback" in Path(states[1].log).read_text()
+    assert states[2].state == "done"
+
+
+def test_sweep_rejects_bad_grids(tmp_path):
+    with pytest.raises(UsageError, match="walker-wlak"):
+        run_sweep(SweepConfig(tasks=["walker-wlak"], methods=["cody"], seeds=[1], root=str(tmp_path)))
+    with pytest.raises(UsageError, match="cdy"):
+        run_sweep(SweepConfig(tasks=["walker-walk"], methods=["cdy"], seeds=[1], root=str(tmp_path)))
+    assert parse_seeds("1-3,7") == [1, 2, 3, 7]
+    for bad in ["", "3-1", "a-b", "1,,x"]:
+        with pytest.raises(UsageError):
+            parse_seeds(bad)
+
+
+def write_run(root: Path, task: str, method: str, seed: int, evals: list[tuple[int, float]],
+              wall: float = 50.0) -> None:
+    run = root / f"{task}-{method}-seed{seed}"
+    run.mkdir(parents=True)
+    (run / "config.json").write_text(json.dumps({"task": task, "method": method, "seed": seed}))
+    with (run / "eval.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["step", "return_mean", "return_std", "episodes", "wall_time"])
+        for step, ret in evals:
+            w.writerow([step, ret, 0.0, 10, 0.0])
+    with (run / "train.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["step", "episode", "episode_return", "wall_time", "steps_per_s"])
+        w.writerow([evals[-1][0], 0, 0.0, wall, 0.0])
+
+
+def test_report_means_and_standard_errors(tmp_path):
+    root = tmp_path / "runs"
+    returns = {1: [100, 400, 800], 2: [120, 500, 900], 3: [80, 450, 850]}
+    for seed, vals in returns.items():
+        write_run(root, "cartpole-swingup", "cody", seed, list(zip([0, 100_000, 500_000], vals)), wall=40.0 * seed)
+    # this seed stopped early: its 500K figure is its last evaluation before, and marked
+    write_run(root, "cartpole-swingup", "curl", 1, [(0, 50), (100_000, 300), (300_000, 600)])
+    write_run(root, "cartpole-swingup", "curl", 2, [(0, 60), (100_000, 320), (500_000, 700)])
+    res = make_report(root, [100_000, 500_000], tmp_path / "out")
+    table = {(r["method"], int(r["step"])): r for r in rows(res.table_csv)}
+    for step, col in ((100_000, 1), (500_000, 2)):
+        vals = [returns[s][col] for s in (1, 2, 3)]
+        mean = sum(vals) / 3
+        se = math.sqrt(sum((v - mean) ** 2 for v in vals) / 2) / math.sqrt(3)
+        assert float(table[("cody", step)]["mean"]) == pytest.approx(mean)
+        assert float(table[("cody", step)]["se"]) == pytest.approx(se)
+        assert table[("cody", step)]["n_seeds"] == "3"
+    assert float(table[("curl", 500_000)]["mean"]) == pytest.approx((600 + 700) / 2)
+    assert "curl-seed1" in table[("curl", 500_000)]["missing"]
+    assert table[("curl", 100_000)]["missing"] == ""
+    md = res.table_md.read_text()
+    assert "*" in md and "784 +- 18" in md  # the paper's CoDy 100K on cartpole-swingup
+    for png in res.curves:
+        with Image.open(png) as im:
+            im.verify()
+    assert [p.name for p in res.curves] == ["curves_cartpole-swingup.png"]
+    compute = res.compute_md.read_text()
+    # seconds per 1000 env steps: wall / steps * 1000, averaged over the 3 cody seeds
+    assert f"{np.mean([40.0 * s / 500_000 * 1000 for s in (1, 2, 3)]):.1f}" in compute
+
+
+def test_report_errors_and_cli(tmp_path):
+    runner = CliRunner()
+    r = runner.invoke(app, ["report", str(tmp_path / "nothing")])
+    assert r.exit_code == 2 and "is not a folder" in r.output
+    (tmp_path / "empty").mkdir()
+    r = runner.invoke(app, ["report", str(tmp_path / "empty")])
+    assert r.exit_code == 2 and "no run folders" in r.output
+    write_run(tmp_path / "ok", "walker-walk", "cody", 1, [(0, 10), (100_000, 600)])
+    r = runner.invoke(app, ["report", str(tmp_path / "ok"), "--at", "100000", "--no-paper"])
+    assert r.exit_code == 0, r.output
+    assert "600 +- 0 (n=1)" in r.output
+    r = runner.invoke(app, ["report", str(tmp_path / "ok"), "--at", "10k"])
+    assert r.exit_code == 2 and "--at" in r.output
