@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 
-.PHONY: demo test clean docs
+.PHONY: demo test clean docs chromium
 
 $(BIN)/python:
 	$(PYTHON) -m venv $(VENV)
@@ -22,7 +22,11 @@ demo: $(VENV)/.installed
 	$(BIN)/cody train --task cartpole-swingup --method cody --preset smoke \
 		--run-dir checkpoints/demo-cartpole-swingup-cody --force
 
-test: $(VENV)/.installed-test
+# Debian's chromium, driven headless by the browser tests (tests/test_browse_browser.py)
+chromium:
+	@test -x /usr/bin/chromium || (apt-get update && apt-get install -y chromium)
+
+test: $(VENV)/.installed-test chromium
 	$(BIN)/python -m pytest -q
 
 clean:

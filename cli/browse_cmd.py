@@ -14,7 +14,8 @@ from .common import handle_errors
 
 @handle_errors
 def browse_command(
-    checkpoints: List[Path] = typer.Argument(..., help="encoder.pt files (or run folders) of one task; rollouts use the first."),
+    checkpoints: List[Path] = typer.Argument(
+        ..., help="encoder.pt files (or run folders) of one task; rollouts use the first."),
     host: str = typer.Option("127.0.0.1", help="Address to bind; 0.0.0.0 serves other machines too."),
     port: int = typer.Option(8080, help="Port of the web page."),
     episodes: int = typer.Option(5, help="Episodes to roll out (cached in the first run folder)."),
@@ -27,7 +28,11 @@ def browse_command(
     """Click through a checkpoint's latents in 3-D: frames, neighbours, trajectories, checkpoints."""
     cfg = BrowseConfig(checkpoints=[str(c) for c in checkpoints], host=host, port=port, episodes=episodes,
                        policy=policy, projection=projection, seed=seed, neighbours=neighbours, coloring=color)
-    browse(cfg)
+    try:
+        browse(cfg)  # serving ends on Ctrl-C by itself; this catches one while rolling out
+    except KeyboardInterrupt:
+        typer.echo("interrupted", err=True)
+        raise typer.Exit(130) from None
 
 
 def register(app: typer.Typer) -> None:

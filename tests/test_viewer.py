@@ -236,6 +236,7 @@ def test_tsne_projection_is_3d_in_the_cube_and_seeded():
     latents = np.random.default_rng(0).normal(size=(40, 5))
     a = project(latents, "tsne", seed=1)
     assert a.shape == (40, 3) and np.isclose(np.abs(a).max(), 1.0)
+    np.testing.assert_array_equal(a, project(latents, "tsne", seed=1))
     with pytest.raises(UsageError, match="projection 'umap'"):
         project(latents, "umap")
 

@@ -29,16 +29,20 @@ _DIRECT_ENTRIES = 160_000
 # from the marginal prices on the coarsest grid, and from the upsampled coarser prices.
 _FULL_EPS = (100.0, 10.0, 1.0)
 _REFINE_EPS = (20.0, 4.0, 1.0, 0.25)
+# When few points collide under the marginal prices (see _collisions), a short schedule.
+_EASY_EPS = (8.0, 2.0, 0.5)
+_EASY_COLLISIONS = 0.45
 # The coarse-to-fine recursion stops at grids smaller than this.
 _COARSEST_CELLS = 400
 # Candidate cells kept per bidder.
 _CANDIDATES = 64
 # A phase but the last ends once fewer than this fraction of bidders is unassigned; the
 # last one ends when all are assigned (a free bidder costs the exact solver a long search).
-_STOP_FRACTION = 0.01
+_STOP_FRACTION = 0.003
 # A phase ends after this many rounds anyway (guards against slow price wars).
-_MAX_ROUNDS = 400
-_MAX_ROUNDS_LAST = 2000
+_MAX_ROUNDS = 1000
+_MAX_ROUNDS_LAST = 300
+_LAST_STOP_FRACTION = 0.001
 # Rows per block when scanning the dense cost matrix (bounds temporary memory).
 _BLOCK_ENTRIES = 1 << 22
 
@@ -75,12 +79,15 @@ def grid_snap(points: np.ndarray, rows: int, cols: int) -> np.ndarray:
     if n == 0:
         return np.empty((0, 2), dtype=np.int64)
     scaled = _scale(pts)
-    cost = _cost_matrix(scaled, rows, cols, float(max(rows, cols)))
-    if cost.size <= _DIRECT_ENTRIES or 2 * n < cells:
-        # small, or far more cells than points: padding to a square would not pay off
-        flat = linear_sum_assignment(cost)[1]
+    unit = float(max(rows, cols))
+    if not np.ptp(scaled, axis=0).any():
+        # all points coincide: any n cheapest cells, in any order, are optimal
+        flat = np.argsort(_cost_matrix(scaled[:1], rows, cols, unit)[0], kind="stable")[:n]
+    elif n * cells <= _DIRECT_ENTRIES or 2 * n < cells:
+        # small, or far more cells than points (padding to a square would not pay off)
+        flat = linear_sum_assignment(_cost_matrix(scaled, rows, cols, unit))[1]
     else:
-        flat = _solve_warm(cost, scaled, rows, cols)
+        flat = _solve_warm(scaled, rows, cols)
     return np.stack(np.divmod(flat, cols), axis=1).astype(np.int64)
 
 
@@ -145,32 +152,31 @@ def _scale(pts: np.ndarray) -> np.ndarray:
     return np.where(span > 0, (pts - lo) / safe, 0.5)
 
 
-def _cost_matrix(scaled: np.ndarray, rows: int, cols: int, unit: float) -> np.ndarray:
+def _cost_matrix(scaled: np.ndarray, rows: int, cols: int, unit: float,
+                 square: bool = False) -> np.ndarray:
     """Squared distances (N, rows * cols) to the cell centres, the unit square scaled by ``unit``.
 
     A constant factor does not change the optimal assignment. With ``unit`` = max(rows, cols)
     of the finest grid, adjacent centres there are at least 1 apart, which sets the scale of
-    the auction's epsilons.
+    the auction's epsilons. With ``square``, zero rows (dummy points that take the free
+    cells) pad the matrix to a square: the real points' optimal cells stay the same.
     """
+    n, cells = len(scaled), rows * cols
     dx = scaled[:, 0, None] * unit - (np.arange(cols) + 0.5) * (unit / cols)
     dy = scaled[:, 1, None] * unit - (np.arange(rows) + 0.5) * (unit / rows)
-    return ((dy * dy)[:, :, None] + (dx * dx)[:, None, :]).reshape(len(scaled), rows * cols)
+    out = np.zeros((cells if square else n, cells))
+    np.add((dy * dy)[:, :, None], (dx * dx)[:, None, :], out=out[:n].reshape(n, rows, cols))
+    return out
 
 
-def _square(cost: np.ndarray) -> np.ndarray:
-    """Pad with zero-cost dummy points that take the free cells: same optimum, square matrix."""
-    n, cells = cost.shape
-    return cost if n == cells else np.vstack([cost, np.zeros((cells - n, cells))])
-
-
-def _solve_warm(cost: np.ndarray, scaled: np.ndarray, rows: int, cols: int) -> np.ndarray:
+def _solve_warm(scaled: np.ndarray, rows: int, cols: int) -> np.ndarray:
     """Exact assignment (cell per point) via auction prices and scipy on reduced costs."""
-    n = len(cost)
-    cost = _square(cost)
-    prices = _prices(scaled, rows, cols, float(max(rows, cols)), cost)
+    unit = float(max(rows, cols))
+    cost = _cost_matrix(scaled, rows, cols, unit, square=True)
+    prices = _prices(scaled, rows, cols, unit, cost)
     cost += prices
     cost -= cost.min(axis=1, keepdims=True)
-    return linear_sum_assignment(cost)[1][:n]
+    return linear_sum_assignment(cost)[1][:len(scaled)]
 
 
 def _prices(scaled: np.ndarray, rows: int, cols: int, unit: float,
@@ -191,10 +197,14 @@ def _prices(scaled: np.ndarray, rows: int, cols: int, unit: float,
         Prices, shape (rows * cols,), in the units of ``cost``.
     """
     if cost is None:
-        cost = _square(_cost_matrix(scaled, rows, cols, unit))
+        cost = _cost_matrix(scaled, rows, cols, unit, square=True)
+    row_prices, col_prices = _marginal_prices(scaled, rows, cols, unit)
     coarse_rows, coarse_cols = (rows + 1) // 2, (cols + 1) // 2
-    if coarse_rows * coarse_cols < _COARSEST_CELLS:
-        prices, schedule = _marginal_prices(scaled, rows, cols, unit), _FULL_EPS
+    if _collisions(scaled, row_prices, col_prices, unit) <= _EASY_COLLISIONS:
+        # the marginal prices nearly balance the demand: only local corrections are left
+        prices, schedule = np.add.outer(row_prices, col_prices).ravel(), _EASY_EPS
+    elif coarse_rows * coarse_cols < _COARSEST_CELLS:
+        prices, schedule = np.add.outer(row_prices, col_prices).ravel(), _FULL_EPS
     else:
         share = coarse_rows * coarse_cols / (rows * cols)
         pick = np.random.default_rng(0).choice(len(scaled), max(1, round(share * len(scaled))),
@@ -224,11 +234,30 @@ def _interp_axis(values: np.ndarray, size: int) -> np.ndarray:
     return values[..., left] * (1.0 - w) + values[..., left + 1] * w
 
 
-def _marginal_prices(scaled: np.ndarray, rows: int, cols: int, unit: float) -> np.ndarray:
-    """Prices solving the x and y marginals separately: 1-D optimal transports, summed."""
-    px = _prices_1d(scaled[:, 0] * unit, cols, unit / cols)
-    py = _prices_1d(scaled[:, 1] * unit, rows, unit / rows)
-    return (py[:, None] + px[None, :]).ravel()
+def _marginal_prices(scaled: np.ndarray, rows: int, cols: int,
+                     unit: float) -> tuple[np.ndarray, np.ndarray]:
+    """Row and column prices solving the y and x marginals separately (1-D transports).
+
+    Cell (r, c) costs ``row_prices[r] + col_prices[c]``.
+    """
+    col_prices = _prices_1d(scaled[:, 0] * unit, cols, unit / cols)
+    row_prices = _prices_1d(scaled[:, 1] * unit, rows, unit / rows)
+    return row_prices, col_prices
+
+
+def _collisions(scaled: np.ndarray, row_prices: np.ndarray, col_prices: np.ndarray,
+                unit: float) -> float:
+    """Fraction of points whose favourite cell (under separable prices) another point shares.
+
+    About 1/e for points spread like the product of their marginals, near 1 when clustered.
+    """
+    def favourite(z: np.ndarray, prices: np.ndarray) -> np.ndarray:
+        centres = (np.arange(len(prices)) + 0.5) * (unit / len(prices))
+        return np.argmin((z[:, None] * unit - centres) ** 2 + prices, axis=1)
+
+    cell = favourite(scaled[:, 1], row_prices) * len(col_prices) + favourite(scaled[:, 0],
+                                                                             col_prices)
+    return 1.0 - len(np.unique(cell)) / len(cell)
 
 
 def _prices_1d(z: np.ndarray, bins: int, width: float) -> np.ndarray:
@@ -326,7 +355,7 @@ def _auction(cost: np.ndarray, prices: np.ndarray, schedule: tuple[float, ...]) 
         held[unhappy] = -1
         free = np.flatnonzero(held < 0)
         last = phase == len(schedule) - 1
-        enough = 1 if last else max(1, _STOP_FRACTION * n)
+        enough = max(1, (_LAST_STOP_FRACTION if last else _STOP_FRACTION) * n)
         for _ in range(_MAX_ROUNDS_LAST if last else _MAX_ROUNDS):
             if len(free) < enough:
                 break

@@ -60,16 +60,18 @@ class BrowseApp:
         self.server.initial_camera.look_at = (0.0, 0.0, 0.0)
         self.cloud = scene.add_point_cloud("/latents", s.points, s.colors(), point_size=s.point_size,
                                            point_shape="circle")
-        self.marker = scene.add_icosphere("/selection", radius=1.6 * s.point_size, color=SELECTION_RGB,
+        self.marker = scene.add_icosphere("/selection", radius=1.5 * s.point_size, color=SELECTION_RGB,
                                           visible=False, cast_shadow=False, receive_shadow=False)
         self.near = scene.add_point_cloud("/neighbours", np.zeros((1, 3), np.float32), NEIGHBOUR_RGB,
-                                          point_size=2.0 * s.point_size, point_shape="circle", visible=False)
+                                          point_size=1.6 * s.point_size, point_shape="circle", visible=False)
         self.path: Any = None
         scene.on_click()(self._on_click)
 
     def _build_gui(self) -> None:
         gui, s = self.server.gui, self.state
         gui.configure_theme(control_width="large", show_share_button=False)
+        gui.main_panel.dock_right()  # beside the scene, not over it
+        gui.main_panel.set_width(400)
         n_ep = len(np.unique(s.rollouts.episodes))
         gui.add_markdown(f"**cody browse** · {s.task} · {len(s.rollouts)} steps in {n_ep} episodes · "
                          f"{s.projection.upper()}")
@@ -222,4 +224,8 @@ def start_app(state: ViewerState, host: str, port: int) -> BrowseApp:
 
     with contextlib.redirect_stdout(io.StringIO()):  # viser prints its own address panel
         server = viser.ViserServer(host=host, port=port, verbose=False)
-    return BrowseApp(state, server)
+    try:
+        return BrowseApp(state, server)
+    except BaseException:
+        server.stop()
+        raise

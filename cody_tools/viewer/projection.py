@@ -7,6 +7,7 @@ import numpy as np
 from ..errors import UsageError
 
 PROJECTIONS = ("tsne", "pca")
+EXACT_TSNE_MAX = 300
 
 
 def pca_3d(latents: np.ndarray) -> np.ndarray:
@@ -31,7 +32,8 @@ def pca_3d(latents: np.ndarray) -> np.ndarray:
 def tsne_3d(latents: np.ndarray, seed: int = 0, perplexity: float = 30.0) -> np.ndarray:
     """3-D t-SNE (scikit-learn, PCA initialisation, fixed seed) of (N, d) latents.
 
-    The perplexity is lowered for small N so that it stays below N / 3.
+    The perplexity is lowered for small N so that it stays below N / 3. Up to ``EXACT_TSNE_MAX``
+    points the exact gradient is used: there it is faster than Barnes-Hut's threads.
     """
     from sklearn.manifold import TSNE
 
@@ -39,8 +41,9 @@ def tsne_3d(latents: np.ndarray, seed: int = 0, perplexity: float = 30.0) -> np.
     if n < 5:
         raise UsageError(f"t-SNE needs at least 5 steps, got {n}; use --projection pca or more --episodes")
     perplexity = min(perplexity, (n - 1) / 3)
+    method = "exact" if n <= EXACT_TSNE_MAX else "barnes_hut"
     return TSNE(n_components=3, perplexity=perplexity, init="pca", random_state=seed,
-                learning_rate="auto").fit_transform(np.asarray(latents, dtype=np.float64))
+                learning_rate="auto", method=method).fit_transform(np.asarray(latents, dtype=np.float64))
 
 
 def normalise(points: np.ndarray) -> np.ndarray:
