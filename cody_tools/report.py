@@ -13,7 +13,8 @@ from pathlib import Path
 import numpy as np
 
 from .errors import UsageError
-from .fileio import atomic_write_bytes, atomic_write_text
+from .analysis.plots import mean_band, new_figure, save_figure
+from .fileio import atomic_write_text
 from .paper import paper_value
 
 
@@ -174,25 +175,16 @@ def compute_markdown(runs: list[Run]) -> str:
 
 def curves_png(runs: list[Run], task: str, path: Path) -> Path:
     """Mean and 95% confidence band (t over seeds) of the eval return per method."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-    from scipy import stats
-
-    fig = Figure(figsize=(7, 4.5), dpi=100)
-    FigureCanvasAgg(fig)
+    fig = new_figure(7, 4.5)
     ax = fig.add_subplot()
     by_method: dict[str, list[Run]] = defaultdict(list)
     for r in runs:
         if r.task == task:
             by_method[r.method].append(r)
     for method, group in sorted(by_method.items()):
-        steps = sorted(set.intersection(*[{s for s, _ in r.evals} for r in group]))
-        if not steps:
+        steps, mean, half = mean_band([dict(r.evals) for r in group])
+        if not len(steps):
             continue
-        vals = np.array([[dict(r.evals)[s] for s in steps] for r in group])
-        mean = vals.mean(axis=0)
-        half = (stats.t.ppf(0.975, len(group) - 1) * vals.std(axis=0, ddof=1) / np.sqrt(len(group))
-                if len(group) > 1 else np.zeros_like(mean))
         ax.plot(steps, mean, label=f"{method} (n={len(group)})")
         ax.fill_between(steps, mean - half, mean + half, alpha=0.2)
     ax.set_xlabel("environment steps")
@@ -200,9 +192,7 @@ def curves_png(runs: list[Run], task: str, path: Path) -> Path:
     ax.set_title(task)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", metadata={"Software": None})
-    return atomic_write_bytes(path, buf.getvalue())
+    return save_figure(fig, path)
 
 
 @dataclass

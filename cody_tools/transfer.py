@@ -3,18 +3,16 @@
 from __future__ import annotations
 
 import csv
-import io
 import json
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
-
-import numpy as np
 
 from .checkpoints import load_encoder
 from .config import make_config
 from .envs import get_task
 from .errors import UsageError
-from .fileio import atomic_write_bytes, atomic_write_text
+from .analysis.plots import mean_band, new_figure, save_figure
+from .fileio import atomic_write_text
 from .train import train
 
 # the paper's pairs (section "Generalization")
@@ -146,32 +144,15 @@ def seed_curves(run_dir: Path, agent: str) -> dict[int, list[dict]]:
     return out
 
 
-def mean_band(curves: list[list[dict]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Steps common to all curves, their mean return, and the half-width of a 95% t-interval."""
-    from scipy import stats
-
-    steps = sorted(set.intersection(*[{r["step"] for r in c} for c in curves]))
-    values = np.array([[{r["step"]: r["return_mean"] for r in c}[s] for s in steps] for c in curves])
-    mean = values.mean(axis=0)
-    if len(curves) < 2:
-        return np.array(steps), mean, np.zeros_like(mean)
-    half = stats.t.ppf(0.975, len(curves) - 1) * values.std(axis=0, ddof=1) / np.sqrt(len(curves))
-    return np.array(steps), mean, half
-
-
 def transfer_png(run_dir: Path, title: str) -> Path:
     """Learning curves of transfer and baseline over every seed in ``run_dir``."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    fig = Figure(figsize=(7, 4.5), dpi=100)
-    FigureCanvasAgg(fig)
+    fig = new_figure(7, 4.5)
     ax = fig.add_subplot()
     for agent, label in (("transfer", "frozen encoder + new SAC"), ("baseline", "pixel-sac from scratch")):
         curves = seed_curves(run_dir, agent)
         if not curves:
             continue
-        steps, mean, half = mean_band(list(curves.values()))
+        steps, mean, half = mean_band([{r["step"]: r["return_mean"] for r in c} for c in curves.values()])
         ax.plot(steps, mean, label=f"{label} ({len(curves)} seed{'s' if len(curves) > 1 else ''})")
         ax.fill_between(steps, mean - half, mean + half, alpha=0.25)
     ax.set_xlabel("environment steps")
@@ -179,6 +160,4 @@ def transfer_png(run_dir: Path, title: str) -> Path:
     ax.set_title(title)
     ax.legend()
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", metadata={"Software": None})
-    return atomic_write_bytes(Path(run_dir) / "transfer.png", buf.getvalue())
+    return save_figure(fig, Path(run_dir) / "transfer.png")

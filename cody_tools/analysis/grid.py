@@ -32,6 +32,8 @@ _REFINE_EPS = (20.0, 4.0, 1.0, 0.25)
 # When few points collide under the marginal prices (see _collisions), a short schedule.
 _EASY_EPS = (8.0, 2.0, 0.5)
 _EASY_COLLISIONS = 0.45
+# With fewer points than cells, the warm start is used for at most this fraction of spare cells.
+_MAX_SPARE = 0.25
 # The coarse-to-fine recursion stops at grids smaller than this.
 _COARSEST_CELLS = 400
 # Candidate cells kept per bidder.
@@ -83,8 +85,7 @@ def grid_snap(points: np.ndarray, rows: int, cols: int) -> np.ndarray:
     if not np.ptp(scaled, axis=0).any():
         # all points coincide: any n cheapest cells, in any order, are optimal
         flat = np.argsort(_cost_matrix(scaled[:1], rows, cols, unit)[0], kind="stable")[:n]
-    elif n * cells <= _DIRECT_ENTRIES or 2 * n < cells:
-        # small, or far more cells than points (padding to a square would not pay off)
+    elif n * cells <= _DIRECT_ENTRIES or (n < cells and _easy_spare(scaled, rows, cols)):
         flat = linear_sum_assignment(_cost_matrix(scaled, rows, cols, unit))[1]
     else:
         flat = _solve_warm(scaled, rows, cols)
@@ -152,6 +153,20 @@ def _scale(pts: np.ndarray) -> np.ndarray:
     return np.where(span > 0, (pts - lo) / safe, 0.5)
 
 
+def _easy_spare(scaled: np.ndarray, rows: int, cols: int) -> bool:
+    """Whether scipy alone is the faster exact solver for fewer points than cells.
+
+    Its shortest augmenting paths end at any free cell, so spare cells make them short
+    unless the points crowd together; the warm start pays off only for crowded points
+    and few spare cells (its dummy points for the spare cells are a cost of their own).
+    """
+    if len(scaled) < (1.0 - _MAX_SPARE) * rows * cols:
+        return True
+    unit = float(max(rows, cols))
+    return _collisions(scaled, *_marginal_prices(scaled, rows, cols, unit), unit) <= \
+        _EASY_COLLISIONS
+
+
 def _cost_matrix(scaled: np.ndarray, rows: int, cols: int, unit: float,
                  square: bool = False) -> np.ndarray:
     """Squared distances (N, rows * cols) to the cell centres, the unit square scaled by ``unit``.
@@ -173,7 +188,7 @@ def _solve_warm(scaled: np.ndarray, rows: int, cols: int) -> np.ndarray:
     """Exact assignment (cell per point) via auction prices and scipy on reduced costs."""
     unit = float(max(rows, cols))
     cost = _cost_matrix(scaled, rows, cols, unit, square=True)
-    prices = _prices(scaled, rows, cols, unit, cost)
+    prices = _prices(scaled, rows, cols, unit, cost[:len(scaled)])
     cost += prices
     cost -= cost.min(axis=1, keepdims=True)
     return linear_sum_assignment(cost)[1][:len(scaled)]
@@ -197,7 +212,7 @@ def _prices(scaled: np.ndarray, rows: int, cols: int, unit: float,
         Prices, shape (rows * cols,), in the units of ``cost``.
     """
     if cost is None:
-        cost = _cost_matrix(scaled, rows, cols, unit, square=True)
+        cost = _cost_matrix(scaled, rows, cols, unit)
     row_prices, col_prices = _marginal_prices(scaled, rows, cols, unit)
     coarse_rows, coarse_cols = (rows + 1) // 2, (cols + 1) // 2
     if _collisions(scaled, row_prices, col_prices, unit) <= _EASY_COLLISIONS:
@@ -295,67 +310,111 @@ def _candidates(cost: np.ndarray, prices: np.ndarray, who: np.ndarray,
 
 
 class _Bidders:
-    """Candidate lists, bounds and the tie-breaking jitter of the auction's bidders."""
+    """The auction's bidders: the points (rows of ``cost``) and dummies for the spare cells.
+
+    A point keeps a list of candidate cells, a lower bound for all other cells and a fixed
+    tie-breaking jitter. Dummies are identical (every cell costs them just its price), so
+    they bid together: the free ones take the cheapest cells that no dummy holds.
+    """
 
     def __init__(self, cost: np.ndarray, prices: np.ndarray, k: int) -> None:
         self.cost, self.prices, self.k = cost, prices, k
-        everyone = np.arange(len(cost))
-        self.cand, self.bound = _candidates(cost, prices, everyone, k)
-        # fixed pseudo-random jitter in [0, 1): identical bidders spread over tied cells
-        self.jitter = np.random.default_rng(0).random((len(cost), k))
+        self.points = len(cost)  # bidders from here on are dummies
+        self.cand, self.bound = _candidates(cost, prices, np.arange(self.points), k)
+        # pseudo-random jitter in [0, 1): identical points spread over tied cells
+        self.jitter = np.random.default_rng(0).random((self.points, k))
 
-    def values(self, who: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Candidate cells of ``who`` and their current cost + price."""
+    def held_value(self, who: np.ndarray, held: np.ndarray) -> np.ndarray:
+        """Cost + price of the cells that the bidders ``who`` hold."""
+        cell = held[who]
+        value = self.prices[cell]
+        point = who < self.points
+        value[point] += self.cost[who[point], cell[point]]
+        return value
+
+    def best_min(self, who: np.ndarray) -> np.ndarray:
+        """A lower bound of each bidder's cheapest cost + price (exact if it is a candidate)."""
+        best = np.full(len(who), self.prices.min())
+        point = who < self.points
+        best[point] = np.minimum(self._values(who[point])[1].min(axis=1),
+                                 self.bound[who[point]])
+        return best
+
+    def bids(self, who: np.ndarray, eps: float,
+             owner: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """The bidders ``who`` reordered, each one's chosen cell and its bid for it.
+
+        A bid is the price at which the chosen cell is still within eps of the bidder's
+        next best option.
+        """
+        points, dummies = who[who < self.points], who[who >= self.points]
+        cell, bid = self._point_bids(points, eps)
+        dummy_cell, dummy_bid = self._dummy_bids(len(dummies), eps, owner)
+        return (np.concatenate([points, dummies]), np.concatenate([cell, dummy_cell]),
+                np.concatenate([bid, dummy_bid]))
+
+    def _values(self, who: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Candidate cells of the points ``who`` and their current cost + price."""
         cand = self.cand[who]
         return cand, self.cost[who[:, None], cand] + self.prices[cand]
 
-    def best_min(self, who: np.ndarray) -> np.ndarray:
-        """A lower bound of each bidder's cheapest cost + price (exact when it is a candidate)."""
-        return np.minimum(self.values(who)[1].min(axis=1), self.bound[who])
-
-    def bids(self, who: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
-        """Each bidder's chosen cell and bid (the price that leaves it eps-best)."""
-        cand, value = self.values(who)
+    def _point_bids(self, who: np.ndarray, eps: float) -> tuple[np.ndarray, np.ndarray]:
+        cand, value = self._values(who)
         chosen, value_j, second = self._choose(who, cand, value, eps)
         stale = second > self.bound[who]
-        if stale.any():  # a non-candidate might be better: rescan those bidders' rows
+        if stale.any():  # a non-candidate might be better: rescan those points' rows
             again = who[stale]
             self.cand[again], self.bound[again] = _candidates(self.cost, self.prices, again,
                                                               self.k)
-            cand2, value2 = self.values(again)
+            cand2, value2 = self._values(again)
             chosen[stale], value_j[stale], second[stale] = self._choose(again, cand2, value2,
                                                                         eps)
         return chosen, self.prices[chosen] + (second - value_j) + eps
 
     def _choose(self, who: np.ndarray, cand: np.ndarray, value: np.ndarray,
                 eps: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Pick a cell within eps/2 of the best (jittered); return it, its value, the others' best."""
+        """Pick a cell within eps/2 of the best (jittered): it, its value, the others' best."""
         idx = np.arange(len(who))
         pick = np.argmin(value + self.jitter[who] * (0.5 * eps), axis=1)
         value_j = value[idx, pick]
         value[idx, pick] = np.inf
         return cand[idx, pick], value_j, value.min(axis=1)
 
+    def _dummy_bids(self, count: int, eps: float,
+                    owner: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``count`` free dummies take the cheapest cells not held by a dummy.
+
+        Each bids eps above the next cheapest such cell, its best alternative.
+        """
+        if count == 0:
+            return np.empty(0, dtype=np.int64), np.empty(0)
+        price = np.where(owner < self.points, self.prices, np.inf)
+        order = np.argpartition(price, count)
+        return order[:count], np.full(count, price[order[count]] + eps)
+
 
 def _auction(cost: np.ndarray, prices: np.ndarray, schedule: tuple[float, ...]) -> None:
-    """Raise ``prices`` (in place) by an epsilon-scaling forward auction; square ``cost``.
+    """Raise ``prices`` (in place) by an epsilon-scaling forward auction.
 
-    Bidders (rows) bid for cells (columns) in synchronous rounds; the highest bid wins a cell
-    and evicts its previous owner. Each phase keeps the owners that are still eps-happy with
-    the new, smaller epsilon and ends when few bidders are left unassigned.
+    Bidders (the rows of ``cost``, plus a zero-cost dummy per spare cell) bid for cells in
+    synchronous rounds; the highest bid wins a cell and evicts its previous owner. Each
+    phase keeps the owners that are still eps-happy with the new, smaller epsilon and ends
+    when few bidders are left unassigned.
     """
-    n = len(cost)
-    bidders = _Bidders(cost, prices, min(_CANDIDATES, n - 1))
-    owner = np.full(n, -1, dtype=np.int64)   # cell -> bidder
-    held = np.full(n, -1, dtype=np.int64)    # bidder -> cell
+    cells = cost.shape[1]
+    if cells < 3:  # a bidder needs two candidates and a bound
+        return
+    bidders = _Bidders(cost, prices, min(_CANDIDATES, cells - 1))
+    owner = np.full(cells, -1, dtype=np.int64)   # cell -> bidder
+    held = np.full(cells, -1, dtype=np.int64)    # bidder -> cell
     for phase, eps in enumerate(schedule):
         has = np.flatnonzero(held >= 0)
-        unhappy = has[cost[has, held[has]] + prices[held[has]] > bidders.best_min(has) + eps]
+        unhappy = has[bidders.held_value(has, held) > bidders.best_min(has) + eps]
         owner[held[unhappy]] = -1
         held[unhappy] = -1
         free = np.flatnonzero(held < 0)
         last = phase == len(schedule) - 1
-        enough = max(1, (_LAST_STOP_FRACTION if last else _STOP_FRACTION) * n)
+        enough = max(1, (_LAST_STOP_FRACTION if last else _STOP_FRACTION) * cells)
         for _ in range(_MAX_ROUNDS_LAST if last else _MAX_ROUNDS):
             if len(free) < enough:
                 break
@@ -365,7 +424,7 @@ def _auction(cost: np.ndarray, prices: np.ndarray, schedule: tuple[float, ...]) 
 def _bid_round(bidders: _Bidders, free: np.ndarray, eps: float, owner: np.ndarray,
                held: np.ndarray) -> np.ndarray:
     """One synchronous round: the free bidders bid; returns the bidders free afterwards."""
-    cell, bid = bidders.bids(free, eps)
+    free, cell, bid = bidders.bids(free, eps, owner)
     order = np.lexsort((-bid, cell))            # per cell, highest bid first
     first = np.ones(len(order), dtype=bool)
     first[1:] = cell[order[1:]] != cell[order[:-1]]
@@ -380,4 +439,3 @@ def _bid_round(bidders: _Bidders, free: np.ndarray, eps: float, owner: np.ndarra
     lost = np.ones(len(free), dtype=bool)
     lost[win] = False
     return np.concatenate([free[lost], evicted])
-

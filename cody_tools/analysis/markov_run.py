@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -13,9 +12,10 @@ import torch
 
 from ..checkpoints import load_dynamics, load_encoder
 from ..errors import UsageError
-from ..fileio import atomic_write_bytes, atomic_write_text
+from ..fileio import atomic_write_text
 from .markov import (MODELS, Interval, markov_gap_interval, own_model_error_interval,
                      prediction_error_interval, state_probe_intervals)
+from .plots import new_figure, save_figure
 from .rollouts import Rollouts, checkpoint_path, collect, encode_rollouts, require_pixels
 
 METRIC_LABELS = {
@@ -143,12 +143,8 @@ def format_table(rows: list[dict[str, Any]]) -> str:
 
 def markov_png(rows: list[dict[str, Any]], path: Path) -> Path:
     """Grouped bars (one group per metric, one bar per checkpoint) with 95% intervals."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
     keys = list(METRIC_LABELS)
-    fig = Figure(figsize=(10, 4.5), dpi=100)
-    FigureCanvasAgg(fig)
+    fig = new_figure(10, 4.5)
     ax = fig.add_subplot()
     width = 0.8 / max(1, len(rows))
     for i, r in enumerate(rows):
@@ -171,6 +167,4 @@ def markov_png(rows: list[dict[str, Any]], path: Path) -> Path:
     ax.set_title(f"Markov metrics on held-out episodes ({rows[0]['model']} regressors, 95% intervals)")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    buf = io.BytesIO()
-    fig.savefig(buf, format="png", metadata={"Software": None})
-    return atomic_write_bytes(path, buf.getvalue())
+    return save_figure(fig, path)

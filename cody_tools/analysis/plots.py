@@ -36,18 +36,44 @@ def save_png(image: Image.Image, path: Path) -> Path:
 def scatter_png(coords: np.ndarray, values: np.ndarray, label: str, title: str, path: Path,
                 size_px: tuple[int, int] = (800, 700)) -> Path:
     """The 2-D map coloured by ``values`` with a colour bar, written as PNG."""
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure
-
-    dpi = 100
-    fig = Figure(figsize=(size_px[0] / dpi, size_px[1] / dpi), dpi=dpi)
-    FigureCanvasAgg(fig)
+    fig = new_figure(size_px[0] / 100, size_px[1] / 100)
     ax = fig.add_subplot()
     sc = ax.scatter(coords[:, 0], coords[:, 1], c=values, s=10, cmap="viridis", linewidths=0)
     fig.colorbar(sc, ax=ax, label=label)
     ax.set_title(title)
     ax.set_xticks([])
     ax.set_yticks([])
+    return save_figure(fig, path)
+
+
+def new_figure(width_in: float, height_in: float, dpi: int = 100):
+    """A matplotlib Figure on the Agg canvas (no pyplot, no global state)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(width_in, height_in), dpi=dpi)
+    FigureCanvasAgg(fig)
+    return fig
+
+
+def save_figure(fig, path: Path) -> Path:
+    """Write a Figure as PNG, atomically, without the version stamp (same input, same bytes)."""
     buf = io.BytesIO()
-    fig.savefig(buf, format="png", dpi=dpi, metadata={"Software": None})
+    fig.savefig(buf, format="png", metadata={"Software": None})
     return atomic_write_bytes(path, buf.getvalue())
+
+
+def mean_band(curves: list[dict[int, float]]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Steps common to every curve (step -> value), the mean, and the 95% t-interval half-width.
+
+    The half-width is 0 for a single curve.
+    """
+    from scipy import stats
+
+    steps = sorted(set.intersection(*[set(c) for c in curves]))
+    values = np.array([[c[s] for s in steps] for c in curves], dtype=np.float64)
+    mean = values.mean(axis=0)
+    if len(curves) < 2:
+        return np.array(steps), mean, np.zeros_like(mean)
+    half = stats.t.ppf(0.975, len(curves) - 1) * values.std(axis=0, ddof=1) / np.sqrt(len(curves))
+    return np.array(steps), mean, half
