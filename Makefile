@@ -18,9 +18,16 @@ $(VENV)/.installed-test: pyproject.toml $(VENV)/.installed
 	$(BIN)/pip install --quiet --disable-pip-version-check -e '.[test]'
 	touch $@
 
+DEMO_RUN := checkpoints/demo-cartpole-swingup-cody
+
+# a smoke CoDy run, then its t-SNE grid and Markov table (about 6 minutes on 2 CPU cores)
 demo: $(VENV)/.installed
-	$(BIN)/cody train --task cartpole-swingup --method cody --preset smoke \
-		--run-dir checkpoints/demo-cartpole-swingup-cody --force
+	$(BIN)/cody train --task cartpole-swingup --method cody --preset smoke --run-dir $(DEMO_RUN) --force
+	$(BIN)/cody tsne $(DEMO_RUN)/encoder.pt --episodes 5
+	$(BIN)/cody markov $(DEMO_RUN)/encoder.pt --episodes 5
+	@echo ""
+	@echo "Explore the latent space in the web browser:"
+	@echo "  $(BIN)/cody browse $(DEMO_RUN)/encoder.pt --episodes 5 --projection pca"
 
 # Debian's chromium, driven headless by the browser tests (tests/test_browse_browser.py)
 chromium:
