@@ -1,19 +1,24 @@
 """Snap 2-D points (e.g. a t-SNE map of encoder features) onto a grid, one point per cell.
 
-The assignment is the exact least-squares one: after min-max scaling of the points to the
-unit square, the total squared distance between points and their cells' centres is minimal.
-It is found in two steps:
+:func:`grid_snap` finds the exact least-squares assignment: after min-max scaling of the
+points to the unit square, the total squared distance between the points and the centres of
+their cells is minimal. :func:`grid_cost` evaluates that objective.
 
-1. an auction (Bertsekas' epsilon-scaling forward auction, vectorised over bidders, each
-   bidder scanning a short list of candidate cells) computes approximate cell prices, i.e.
-   approximate dual variables of the assignment problem;
-2. ``scipy.optimize.linear_sum_assignment`` solves the problem *exactly* on the reduced costs
-   ``cost[i, j] + price[j] - min_j(cost[i, j] + price[j])``.
+The dense (N, cells) float64 cost matrix (8 * N * cells bytes: 200 MB for 5,000 points) is
+solved by ``scipy.optimize.linear_sum_assignment``, warm-started where that pays:
 
-Adding a constant per row or per column changes every perfect assignment's total by the same
-amount, so step 2 returns an optimum of the original costs whatever the prices are; good
-prices only make it fast (most reduced costs of the optimum are then zero). Step 1 is a
-heuristic warm start and may stop early.
+1. an auction (Bertsekas' epsilon-scaling forward auction, vectorised over the bidders,
+   each scanning a short list of candidate cells, coarse to fine over halved grids)
+   computes approximate cell prices, i.e. approximate dual variables;
+2. scipy solves the problem exactly on the reduced costs
+   ``cost[i, j] + price[j] - min_k(cost[i, k] + price[k])``, padded with zero rows (dummy
+   points for the spare cells) to a square.
+
+In a square problem a constant added to a row or a column changes the total of every
+assignment by the same amount, so step 2 returns an optimum of the original costs whatever
+the prices (up to the floating-point rounding of the reduced costs); good prices only make
+it fast. Step 1 is a heuristic and may stop early. Small problems and evenly spread points
+go to scipy directly; two degenerate cases have closed-form optima.
 """
 
 from __future__ import annotations
@@ -34,6 +39,8 @@ _EASY_EPS = (8.0, 2.0, 0.5)
 _EASY_COLLISIONS = 0.45
 # With fewer points than cells, the warm start is used for at most this fraction of spare cells.
 _MAX_SPARE = 0.25
+# Evenly spread points (few collisions on their nearest cells) go to scipy alone below this.
+_EASY_DIRECT_ENTRIES = 4_000_000
 # The coarse-to-fine recursion stops at grids smaller than this.
 _COARSEST_CELLS = 400
 # Candidate cells kept per bidder.
@@ -57,7 +64,8 @@ def grid_snap(points: np.ndarray, rows: int, cols: int) -> np.ndarray:
     centre at ``((c + 0.5) / cols, (r + 0.5) / rows)`` in (x, y), so ``r`` grows with y and
     ``c`` with x. The returned assignment minimises the total squared Euclidean distance
     between the scaled points and their cells' centres (an exact optimal linear assignment,
-    up to floating-point rounding; see :func:`grid_cost`).
+    up to floating-point rounding; see :func:`grid_cost`). Ties between optima are broken
+    deterministically. Memory: a float64 matrix of N x rows*cols entries.
 
     Args:
         points: Array of shape (N, 2) of finite (x, y) coordinates, N <= rows * cols.
@@ -80,15 +88,7 @@ def grid_snap(points: np.ndarray, rows: int, cols: int) -> np.ndarray:
                          "use a larger grid or fewer points")
     if n == 0:
         return np.empty((0, 2), dtype=np.int64)
-    scaled = _scale(pts)
-    unit = float(max(rows, cols))
-    if not np.ptp(scaled, axis=0).any():
-        # all points coincide: any n cheapest cells, in any order, are optimal
-        flat = np.argsort(_cost_matrix(scaled[:1], rows, cols, unit)[0], kind="stable")[:n]
-    elif n * cells <= _DIRECT_ENTRIES or (n < cells and _easy_spare(scaled, rows, cols)):
-        flat = linear_sum_assignment(_cost_matrix(scaled, rows, cols, unit))[1]
-    else:
-        flat = _solve_warm(scaled, rows, cols)
+    flat = _assign(_scale(pts), rows, cols)
     return np.stack(np.divmod(flat, cols), axis=1).astype(np.int64)
 
 
@@ -153,18 +153,39 @@ def _scale(pts: np.ndarray) -> np.ndarray:
     return np.where(span > 0, (pts - lo) / safe, 0.5)
 
 
-def _easy_spare(scaled: np.ndarray, rows: int, cols: int) -> bool:
-    """Whether scipy alone is the faster exact solver for fewer points than cells.
-
-    Its shortest augmenting paths end at any free cell, so spare cells make them short
-    unless the points crowd together; the warm start pays off only for crowded points
-    and few spare cells (its dummy points for the spare cells are a cost of their own).
-    """
-    if len(scaled) < (1.0 - _MAX_SPARE) * rows * cols:
-        return True
+def _assign(scaled: np.ndarray, rows: int, cols: int) -> np.ndarray:
+    """The optimal cell (flat index ``r * cols + c``) of each scaled point."""
+    n, cells = len(scaled), rows * cols
     unit = float(max(rows, cols))
-    return _collisions(scaled, *_marginal_prices(scaled, rows, cols, unit), unit) <= \
-        _EASY_COLLISIONS
+    # an axis matters only if it varies and the grid has more than one cell along it
+    matters = (np.ptp(scaled, axis=0) > 0) & (np.array([cols, rows]) > 1)
+    if not matters.any():
+        # all points are alike: any n cheapest cells, in any order, are optimal
+        return np.argsort(_cost_matrix(scaled[:1], rows, cols, unit)[0], kind="stable")[:n]
+    if n == cells and min(rows, cols) == 1:
+        # a full line of cells: for a convex cost the sorted matching is optimal
+        flat = np.empty(n, dtype=np.int64)
+        flat[np.argsort(scaled[:, 0 if rows == 1 else 1], kind="stable")] = np.arange(n)
+        return flat
+    if _scipy_alone(scaled, rows, cols):
+        return linear_sum_assignment(_cost_matrix(scaled, rows, cols, unit))[1]
+    return _solve_warm(scaled, rows, cols)
+
+
+def _scipy_alone(scaled: np.ndarray, rows: int, cols: int) -> bool:
+    """Whether scipy without a warm start is likely the faster exact solver.
+
+    It is for small problems, and when the points spread evenly (few share their nearest
+    cell) and either the problem is moderate or spare cells keep its augmenting paths
+    short. The warm start's dummy points for many spare cells cost more than they save.
+    """
+    n, cells = len(scaled), rows * cols
+    if n * cells <= _DIRECT_ENTRIES or n < (1.0 - _MAX_SPARE) * cells:
+        return True
+    nearest = (np.zeros(rows), np.zeros(cols))  # zero prices: each point's nearest cell
+    if _collisions(scaled, *nearest, float(max(rows, cols))) > _EASY_COLLISIONS:
+        return False
+    return n < cells or n * cells <= _EASY_DIRECT_ENTRIES
 
 
 def _cost_matrix(scaled: np.ndarray, rows: int, cols: int, unit: float,
@@ -196,10 +217,11 @@ def _solve_warm(scaled: np.ndarray, rows: int, cols: int) -> np.ndarray:
 
 def _prices(scaled: np.ndarray, rows: int, cols: int, unit: float,
             cost: np.ndarray | None = None) -> np.ndarray:
-    """Approximate optimal cell prices, coarse to fine.
+    """Approximate optimal cell prices: a starting guess refined by the auction.
 
-    A random quarter of the points on a grid of half the rows and columns gives starting
-    prices (recursively, down to a small grid); the auction then refines them here.
+    The guess is the marginal prices if they nearly balance the demand already, or if the
+    grid is small; otherwise the prices of a random quarter of the points on a grid of half
+    the rows and columns (recursively), interpolated.
 
     Args:
         scaled: Points in the unit square, shape (N, 2).
@@ -264,7 +286,9 @@ def _collisions(scaled: np.ndarray, row_prices: np.ndarray, col_prices: np.ndarr
                 unit: float) -> float:
     """Fraction of points whose favourite cell (under separable prices) another point shares.
 
-    About 1/e for points spread like the product of their marginals, near 1 when clustered.
+    With zero prices (nearest cells) about 1/e for evenly spread points; with the marginal
+    prices about 1/e for points spread like the product of their marginals; near 1 when
+    the points are clustered.
     """
     def favourite(z: np.ndarray, prices: np.ndarray) -> np.ndarray:
         centres = (np.arange(len(prices)) + 0.5) * (unit / len(prices))
