@@ -10,8 +10,8 @@ from cody_tools.analysis import grid as grid_module
 from cody_tools.analysis.grid import grid_cost, grid_snap
 
 # "direct": the defaults (small inputs go straight to scipy); "warm": the auction warm start
-# forced on every input, coarse-to-fine down to tiny grids; "warm_full": the same but never
-# the short schedule for evenly spread points.
+# forced on every input without a closed-form optimum, coarse to fine down to tiny grids;
+# "warm_full": the same but never the short schedule for evenly spread points.
 MODES = ["direct", "warm", "warm_full"]
 
 
