@@ -125,13 +125,18 @@ def _fmt(cell: Cell) -> str:
     return f"{cell.mean:.0f} +- {cell.se:.0f} (n={cell.n}){mark}"
 
 
+def step_label(step: int) -> str:
+    """100000 -> '100K'; steps that are not whole thousands stay as they are."""
+    return f"{step // 1000}K" if step % 1000 == 0 else str(step)
+
+
 def table_markdown(tab: dict, steps: list[int], paper: bool) -> str:
     """The table as Markdown, the paper's numbers beside ours when ``paper``."""
     head = ["task", "method"]
     for s in steps:
-        head.append(f"{s // 1000}K")
+        head.append(step_label(s))
         if paper:
-            head.append(f"paper {s // 1000}K")
+            head.append(f"paper {step_label(s)}")
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for (task, method), cells in tab.items():
         row = [task, method]

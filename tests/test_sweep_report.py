@@ -158,5 +158,7 @@ def test_report_errors_and_cli(tmp_path):
     r = runner.invoke(app, ["report", str(tmp_path / "ok"), "--at", "100000", "--no-paper"])
     assert r.exit_code == 0, r.output
     assert "600 +- 0 (n=1)" in r.output
+    r = runner.invoke(app, ["report", str(tmp_path / "ok"), "--at", "1500,100000"])
+    assert r.exit_code == 0 and "| 1500 |" in r.output and "| 100K |" in r.output
     r = runner.invoke(app, ["report", str(tmp_path / "ok"), "--at", "10k"])
     assert r.exit_code == 2 and "--at" in r.output
