@@ -15,3 +15,14 @@ def tiny_config(method: str = "cody", **overrides) -> TrainConfig:
                   replay_capacity=1000, progress=False, **TINY_NETS)
     values.update(overrides)
     return make_config("paper", **values)
+
+
+def one_line_error(result, *needles: str) -> None:
+    """A CLI result is a usage error: exit 2, one line 'error: ...' holding every needle, no traceback."""
+    assert result.exit_code == 2, result.output
+    lines = [ln for ln in result.output.strip().splitlines() if ln.strip()]
+    assert len(lines) == 1, result.output
+    assert lines[0].startswith("error: ")
+    assert "Traceback" not in result.output
+    for needle in needles:
+        assert needle in lines[0], (needle, lines[0])

@@ -12,7 +12,7 @@ import torch
 from typer.testing import CliRunner
 
 from cody_cli import main as cli_main
-from helpers import TINY_NETS
+from helpers import TINY_NETS, one_line_error
 
 runner = CliRunner()
 
@@ -29,16 +29,6 @@ def tiny_args(run_dir: Path, *extra: str) -> list[str]:
     for key, value in TINY_NETS.items():
         args += ["--" + key.replace("_", "-"), str(value)]
     return args + list(extra)
-
-
-def one_line_error(result, *needles: str) -> None:
-    assert result.exit_code == 2, result.output
-    lines = [ln for ln in result.output.strip().splitlines() if ln.strip()]
-    assert len(lines) == 1, result.output
-    assert lines[0].startswith("error: ")
-    assert "Traceback" not in result.output
-    for needle in needles:
-        assert needle in lines[0], (needle, lines[0])
 
 
 def test_unknown_task_names_closest_and_all(tmp_path):

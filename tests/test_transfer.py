@@ -15,6 +15,7 @@ from cody_cli.main import app
 from cody_tools.checkpoints import load_policy, load_snapshot
 from cody_tools.errors import UsageError
 from cody_tools.transfer import TransferConfig, check_pair, run_transfer
+from helpers import one_line_error
 
 TINY = dict(episode_length=80, init_steps=40, eval_every=80, eval_episodes=1, batch_size=8,
             replay_capacity=1000, hidden_dim=32, tensorboard=False)
@@ -83,14 +84,6 @@ def test_plot_and_summary_match_eval_csv(smoke_run, tmp_path):
         assert [float(r["return_mean"]) for r in rows] == [t["return_mean"] for t in table]
         assert f"{table[-1]['return_mean']:.1f}" in res.summary
         assert f"{table[len(table) // 2]['return_mean']:.1f}" in res.summary
-
-
-def one_line_error(result, *needles):
-    assert result.exit_code == 2, result.output
-    lines = [ln for ln in result.output.strip().splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: "), result.output
-    for n in needles:
-        assert n in lines[0], (n, lines[0])
 
 
 def test_bad_pairs_are_one_line_errors(smoke_run, state_run, tmp_path):

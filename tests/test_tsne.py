@@ -15,6 +15,7 @@ from cody_tools.analysis.rollouts import cache_path
 from cody_tools.analysis.tsne import parse_grid, sample_evenly
 from cody_tools.checkpoints import load_encoder
 from cody_tools.errors import UsageError
+from helpers import one_line_error
 
 runner = CliRunner()
 SMALL = dict(episodes=4, points=30, grid="6x6", perplexity=5.0, cell_px=10, show_progress=False)
@@ -98,14 +99,6 @@ def test_sample_evenly_and_grid_parsing():
     for bad in ["30", "30x", "x20", "0x5", "3x-2", "axb"]:
         with pytest.raises(UsageError, match="RxC"):
             parse_grid(bad)
-
-
-def one_line_error(result, *needles):
-    assert result.exit_code == 2, result.output
-    lines = [ln for ln in result.output.strip().splitlines() if ln.strip()]
-    assert len(lines) == 1 and lines[0].startswith("error: "), result.output
-    for needle in needles:
-        assert needle in lines[0]
 
 
 def test_cli_tsne_runs_and_prints_paths(smoke_run, tmp_path):
