@@ -16,7 +16,8 @@ from cody_tools.analysis.rollouts import Rollouts, cache_path, collect, encode_r
 from cody_tools.checkpoints import load_encoder
 from cody_tools.errors import UsageError
 from cody_tools.viewer import BrowseConfig, CheckpointView, ViewerState, check_port, pick_nearest_to_ray
-from cody_tools.viewer.colors import COLORINGS, legend_html
+from cody_tools.analysis.coloring import COLORINGS
+from cody_tools.viewer.colors import legend_html
 from cody_tools.viewer.images import frame_image, thumbnail_grid
 from cody_tools.viewer.loading import build_state
 from cody_tools.viewer.projection import normalise, pca_3d, project

@@ -11,6 +11,8 @@ import numpy as np
 
 from ..errors import UsageError
 from ..fileio import atomic_write_bytes
+from .coloring import LABELS
+from .coloring import color_values as step_values
 from .grid import grid_snap
 from .plots import grid_image, save_png, scatter_png
 from .rollouts import Rollouts, checkpoint_path, collect
@@ -71,16 +73,10 @@ def embed(latents: np.ndarray, perplexity: float, seed: int) -> np.ndarray:
 
 
 def color_values(rollouts: Rollouts, idx: np.ndarray, color: str) -> tuple[np.ndarray, str]:
-    """Values and label of the colouring: reward, step in episode, episode, or |qvel|."""
-    if color == "reward":
-        return rollouts.rewards[idx], "reward"
-    if color == "step":
-        return rollouts.steps[idx], "step in episode"
-    if color == "episode":
-        return rollouts.episodes[idx], "episode"
-    if color == "qvel":
-        return np.linalg.norm(rollouts.qvel[idx], axis=1), "|qvel| (joint speed)"
-    raise UsageError(f"unknown colour '{color}'; choose one of: {', '.join(COLORS)}")
+    """Values and label of the colouring at rows ``idx``: reward, step in episode, episode, or |qvel|."""
+    if color not in COLORS:
+        raise UsageError(f"unknown colour '{color}'; choose one of: {', '.join(COLORS)}")
+    return step_values(rollouts, color)[idx], LABELS[color]
 
 
 def _validate(cfg: TsneConfig) -> tuple[int, int]:

@@ -9,7 +9,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from .colors import COLORINGS, LABELS, legend_html
+from ..analysis.coloring import COLORINGS, LABELS
+from .colors import legend_html
 from .images import frame_image, thumbnail_grid
 from .state import ViewerState
 

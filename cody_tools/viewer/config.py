@@ -6,7 +6,7 @@ from dataclasses import dataclass, field
 
 from ..analysis.rollouts import POLICIES
 from ..errors import UsageError
-from .colors import COLORINGS
+from ..analysis.coloring import COLORINGS
 from .projection import PROJECTIONS
 
 

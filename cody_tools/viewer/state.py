@@ -12,7 +12,8 @@ import numpy as np
 
 from ..analysis.rollouts import Rollouts
 from ..errors import UsageError
-from .colors import CATEGORICAL, COLORINGS, color_values, to_rgb
+from ..analysis.coloring import COLORINGS, color_values
+from .colors import CATEGORICAL, to_rgb
 from .picking import pick_nearest_to_ray
 
 PICK_FRACTION = 0.025   # click tolerance, as a fraction of the cloud's extent
