@@ -7,7 +7,7 @@ import json
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-from .checkpoints import load_encoder
+from .checkpoints import LoadedEncoder, load_encoder
 from .config import make_config
 from .envs import get_task
 from .errors import UsageError
@@ -57,7 +57,7 @@ def default_checkpoint(src: str, method: str, seed: int) -> Path:
     return Path("checkpoints") / f"{src}-{method}-seed{seed}" / "encoder.pt"
 
 
-def check_pair(cfg: TransferConfig) -> tuple[str, str, Path]:
+def check_pair(cfg: TransferConfig) -> tuple[str, str, Path, LoadedEncoder]:
     """Resolve task names and the checkpoint, and refuse pairs that cannot transfer.
 
     Raises:
@@ -80,7 +80,7 @@ def check_pair(cfg: TransferConfig) -> tuple[str, str, Path]:
         raise UsageError(f"{path} is a {enc.meta['method']} checkpoint: it has no pixel encoder to transfer")
     if enc.meta["task"] != src.name:
         raise UsageError(f"{path} was trained on {enc.meta['task']}, not on --src {src.name}")
-    return src.name, dst.name, path
+    return src.name, dst.name, path, enc
 
 
 def _read_eval(path: Path) -> list[dict]:
@@ -96,10 +96,10 @@ def run_transfer(cfg: TransferConfig) -> TransferResult:
     folders (same rules, resume and files as `cody train`); ``<run_dir>/transfer.png`` shows
     every seed present in ``run_dir`` (mean and 95% band).
     """
-    src, dst, ckpt = check_pair(cfg)
+    src, dst, ckpt, enc = check_pair(cfg)
     run_dir = Path(cfg.run_dir) if cfg.run_dir else \
         Path("checkpoints") / f"transfer-{src}-to-{dst}-{cfg.method}-seed{cfg.seed}"
-    enc_meta = load_encoder(ckpt).meta["config"]
+    enc_meta = enc.meta["config"]
     # same networks as the source run, so its encoder fits; pixel-sac heads on dst
     nets = {k: enc_meta[k] for k in ("latent_dim", "num_filters", "frame_stack", "image_size")}
     base = make_config(cfg.preset, task=dst, method="pixel-sac", seed=cfg.seed, steps=cfg.steps,
@@ -109,7 +109,7 @@ def run_transfer(cfg: TransferConfig) -> TransferResult:
     if seed_dir.exists() and not (cfg.resume or cfg.force):
         raise UsageError(f"run folder {seed_dir} already exists; pass --resume to continue it or --force to replace it")
     atomic_write_text(run_dir / "config.json", json.dumps(
-        {"transfer": asdict(cfg), "checkpoint": str(ckpt), "source_method": load_encoder(ckpt).meta["method"]},
+        {"transfer": asdict(cfg), "checkpoint": str(ckpt), "source_method": enc.meta["method"]},
         indent=2, default=str) + "\n")
     train(frozen, seed_dir / "transfer", resume=cfg.resume and (seed_dir / "transfer" / "snapshot.pt").exists(),
           force=cfg.force)

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..checkpoints import load_dynamics, load_encoder
+from ..checkpoints import LoadedEncoder, load_dynamics, load_encoder
 from ..errors import UsageError
 from ..fileio import atomic_write_text
 from .markov import (MODELS, Interval, markov_gap_interval, own_model_error_interval,
@@ -63,9 +63,8 @@ def _own_model_predictions(path: Path, z: np.ndarray, actions: np.ndarray) -> np
         return g(zt, psi(at)).numpy()
 
 
-def measure(path: Path, ro: Rollouts, z: np.ndarray, cfg: MarkovConfig) -> dict[str, Any]:
-    """Every metric of one encoder's latents ``z`` of the rollouts."""
-    enc_meta = load_encoder(path).meta
+def measure(path: Path, enc_meta: dict[str, Any], ro: Rollouts, z: np.ndarray, cfg: MarkovConfig) -> dict[str, Any]:
+    """Every metric of one encoder's latents ``z`` of the rollouts (``enc_meta``: its checkpoint's metadata)."""
     probe = state_probe_intervals(z, {"qpos": ro.qpos, "qvel": ro.qvel}, ro.episodes, seed=cfg.seed)
     metrics: dict[str, Interval | None] = {
         "prediction_error": prediction_error_interval(z, ro.actions, ro.episodes, model=cfg.model, seed=cfg.seed),
@@ -82,12 +81,12 @@ def measure(path: Path, ro: Rollouts, z: np.ndarray, cfg: MarkovConfig) -> dict[
             "metrics": {k: (v.as_dict() if v is not None else None) for k, v in metrics.items()}}
 
 
-def _group_by_task(paths: list[Path]) -> dict[str, list[Path]]:
-    groups: dict[str, list[Path]] = {}
+def _group_by_task(paths: list[Path]) -> dict[str, list[tuple[Path, LoadedEncoder]]]:
+    groups: dict[str, list[tuple[Path, LoadedEncoder]]] = {}
     for p in paths:
         enc = load_encoder(p)
         require_pixels(enc, p)
-        groups.setdefault(enc.meta["task"], []).append(p)
+        groups.setdefault(enc.meta["task"], []).append((p, enc))
     return groups
 
 
@@ -109,12 +108,13 @@ def run_markov(cfg: MarkovConfig) -> MarkovResult:
     paths = [checkpoint_path(c) for c in cfg.checkpoints]
     result = MarkovResult()
     for task, group in _group_by_task(paths).items():
-        ro = collect(group[0], episodes=cfg.episodes, policy=cfg.policy, seed=cfg.seed,
+        first = group[0][0]
+        ro = collect(first, episodes=cfg.episodes, policy=cfg.policy, seed=cfg.seed,
                      show_progress=cfg.show_progress)
-        for p in group:
-            z = ro.latents if p == group[0] else encode_rollouts(ro, load_encoder(p))
-            row = measure(p, ro, z, cfg)
-            row.update(policy_from=str(group[0]), episodes=cfg.episodes, model=cfg.model, history=cfg.history)
+        for p, enc in group:
+            z = ro.latents if p == first else encode_rollouts(ro, enc)
+            row = measure(p, enc.meta, ro, z, cfg)
+            row.update(policy_from=str(first), episodes=cfg.episodes, model=cfg.model, history=cfg.history)
             result.rows.append(row)
     out = Path(cfg.out) if cfg.out else paths[0].parent / "analysis"
     result.json_path = atomic_write_text(out / "markov.json", json.dumps(result.rows, indent=2) + "\n")
