@@ -19,15 +19,32 @@ $(VENV)/.installed-test: pyproject.toml $(VENV)/.installed
 	touch $@
 
 DEMO_RUN := checkpoints/demo-cartpole-swingup-cody
+DEMO_TRANSFER := checkpoints/demo-transfer-cartpole-balance-to-swingup
+CODY := checkpoints/cartpole-balance-cody
+PIXEL_SAC := checkpoints/cartpole-balance-pixel-sac
 
-# a smoke CoDy run, then its t-SNE grid and Markov table (about 6 minutes on 2 CPU cores)
+# every tool once, on 2 CPU cores in under 10 minutes: a smoke training run, a transfer of the
+# shipped CoDy encoder, and t-SNE grids and a Markov table of the two shipped checkpoints
 demo: $(VENV)/.installed
-	$(BIN)/cody train --task cartpole-swingup --method cody --preset smoke --run-dir $(DEMO_RUN) --force
-	$(BIN)/cody tsne $(DEMO_RUN)/encoder.pt --episodes 5
-	$(BIN)/cody markov $(DEMO_RUN)/encoder.pt --episodes 5
+	@echo "== 1/4  cody train: a smoke CoDy run on cartpole-swingup"
+	$(BIN)/cody train --task cartpole-swingup --method cody --preset smoke --steps 2000 --run-dir $(DEMO_RUN) --force
+	@echo "== 2/4  cody transfer: the shipped cartpole-balance CoDy encoder, frozen, learns cartpole-swingup"
+	$(BIN)/cody transfer --src cartpole-balance --dst cartpole-swingup --preset smoke --steps 2000 --run-dir $(DEMO_TRANSFER) --force
+	@echo "== 3/4  cody tsne: the shipped CoDy and pixel-sac checkpoints"
+	$(BIN)/cody tsne $(CODY) --episodes 5
+	$(BIN)/cody tsne $(PIXEL_SAC) --episodes 5
+	@echo "== 4/4  cody markov: CoDy against pixel-sac on the same observations"
+	$(BIN)/cody markov $(CODY) $(PIXEL_SAC) --episodes 6
 	@echo ""
-	@echo "Explore the latent space in the web browser:"
-	@echo "  $(BIN)/cody browse $(DEMO_RUN)/encoder.pt --episodes 5 --projection pca"
+	@echo "Done. What the demo made:"
+	@echo "  trained encoder      $(DEMO_RUN)/encoder.pt"
+	@echo "  transfer curves      $(DEMO_TRANSFER)/transfer.png"
+	@echo "  t-SNE grids          $(CODY)/analysis/tsne_grid.png"
+	@echo "                       $(PIXEL_SAC)/analysis/tsne_grid.png"
+	@echo "  Markov table + plot  $(CODY)/analysis/markov.json, markov.png"
+	@echo ""
+	@echo "Explore both latent spaces in the web browser:"
+	@echo "  $(BIN)/cody browse $(CODY) $(PIXEL_SAC) --episodes 5"
 
 # Debian's chromium, driven headless by the browser tests (tests/test_browse_browser.py)
 chromium:

@@ -24,7 +24,7 @@ def sweep_command(
     methods: str = typer.Option(..., help="Comma-separated methods, e.g. cody,curl,pixel-sac."),
     seeds: str = typer.Option("1-5", help="Seeds: 1-5, or 1,2,3."),
     steps: Optional[int] = typer.Option(None, help="Environment steps per run (default: the preset's)."),
-    preset: str = typer.Option("paper", help="paper or smoke."),
+    preset: str = typer.Option("paper", help="paper, cpu or smoke."),
     root: Optional[Path] = typer.Option(None, help="Sweep folder (default: checkpoints/sweeps/<name>)."),
     address: Optional[str] = typer.Option(None, help="auto or ray://HOST:PORT to join a cluster (default: start Ray locally)."),
     gpus_per_run: float = typer.Option(0.0, help="GPUs per run; fractions share a card (e.g. 0.5)."),

@@ -22,7 +22,7 @@ def train_command(
     method: str = typer.Option("cody", help="cody, non-tem, non-pred, non-mv, curl, pixel-sac, state-sac."),
     seed: int = typer.Option(1, help="Random seed."),
     steps: Optional[int] = typer.Option(None, help="Environment steps to train (default: the preset's)."),
-    preset: str = typer.Option("paper", help="paper (the paper's budget) or smoke (minutes on a CPU)."),
+    preset: str = typer.Option("paper", help="paper (the paper's budget), cpu (about an hour on 2 CPU cores) or smoke (minutes on a CPU)."),
     run_dir: Optional[Path] = typer.Option(None, help="Run folder (default: checkpoints/<task>-<method>-seed<N>)."),
     device: str = typer.Option("auto", help="auto, cpu or cuda."),
     resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run from its snapshot."),

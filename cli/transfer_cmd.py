@@ -20,7 +20,7 @@ def transfer_command(
     method: str = typer.Option("cody", help="Method of the source run (names the default checkpoint)."),
     seed: int = typer.Option(1, help="Seed of both new agents."),
     steps: Optional[int] = typer.Option(None, help="Environment steps on dst (default: the preset's)."),
-    preset: str = typer.Option("paper", help="paper or smoke."),
+    preset: str = typer.Option("paper", help="paper, cpu or smoke."),
     baseline: bool = typer.Option(True, "--baseline/--no-baseline", help="Also train pixel-sac from scratch on dst."),
     finetune: bool = typer.Option(False, "--finetune", help="Train the encoder too (not in the paper)."),
     run_dir: Optional[Path] = typer.Option(None, help="Output folder (default: checkpoints/transfer-<src>-to-<dst>-<method>-seed<N>)."),

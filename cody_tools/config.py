@@ -97,6 +97,16 @@ PRESETS: dict[str, dict[str, Any]] = {
         "eval_every": 1000,
         "eval_episodes": 2,
     },
+    # about an hour on 2 CPU cores (add --amp on CPUs with AMX/AVX-512 BF16): the paper's
+    # networks, a 100K-step budget, batch 64; made the shipped cartpole-balance checkpoints
+    "cpu": {
+        "steps": 100_000,
+        "batch_size": 64,
+        "replay_capacity": 100_000,
+        "init_steps": 1000,
+        "eval_every": 5000,
+        "eval_episodes": 5,
+    },
 }
 
 FIELD_NAMES = tuple(f.name for f in dataclasses.fields(TrainConfig))

@@ -53,8 +53,11 @@ class TransferResult:
 
 
 def default_checkpoint(src: str, method: str, seed: int) -> Path:
-    """``checkpoints/<src>-<method>-seed<N>/encoder.pt``."""
-    return Path("checkpoints") / f"{src}-{method}-seed{seed}" / "encoder.pt"
+    """``checkpoints/<src>-<method>-seed<N>/encoder.pt`` (what ``cody train`` writes) when it
+    exists, else the shipped ``checkpoints/<src>-<method>/encoder.pt`` when that exists."""
+    trained = Path("checkpoints") / f"{src}-{method}-seed{seed}" / "encoder.pt"
+    shipped = Path("checkpoints") / f"{src}-{method}" / "encoder.pt"
+    return shipped if not trained.is_file() and shipped.is_file() else trained
 
 
 def check_pair(cfg: TransferConfig) -> tuple[str, str, Path, LoadedEncoder]:

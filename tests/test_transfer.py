@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import csv
+from pathlib import Path
 
 import pytest
 import torch
@@ -14,7 +15,7 @@ from cody_tools.train import Trainer
 from cody_cli.main import app
 from cody_tools.checkpoints import load_policy, load_snapshot
 from cody_tools.errors import UsageError
-from cody_tools.transfer import TransferConfig, check_pair, run_transfer
+from cody_tools.transfer import TransferConfig, check_pair, default_checkpoint, run_transfer
 from helpers import one_line_error
 
 TINY = dict(episode_length=80, init_steps=40, eval_every=80, eval_episodes=1, batch_size=8,
@@ -108,3 +109,17 @@ def test_existing_transfer_folder_is_not_overwritten(smoke_run, tmp_path):
     transfer(smoke_run, tmp_path, baseline=False)
     with pytest.raises(UsageError, match="already exists"):
         transfer(smoke_run, tmp_path, baseline=False)
+
+
+def test_default_checkpoint_prefers_a_trained_run_then_the_shipped_one(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    trained = Path("checkpoints/cartpole-balance-cody-seed1/encoder.pt")
+    shipped = Path("checkpoints/cartpole-balance-cody/encoder.pt")
+    assert default_checkpoint("cartpole-balance", "cody", 1) == trained  # neither: the train command's
+    shipped.parent.mkdir(parents=True)
+    shipped.write_bytes(b"")
+    assert default_checkpoint("cartpole-balance", "cody", 1) == shipped
+    trained.parent.mkdir(parents=True)
+    trained.write_bytes(b"")
+    assert default_checkpoint("cartpole-balance", "cody", 1) == trained
+    assert default_checkpoint("cartpole-balance", "cody", 2) == shipped

@@ -1,0 +1,84 @@
+"""The trained checkpoints shipped in checkpoints/ (docs/checkpoints.md): loadable, consistent, working."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from cody_tools.checkpoints import load_dynamics, load_encoder, load_policy
+from cody_tools.config import make_config
+from cody_tools.envs import make_env
+from cody_tools.evaluate import run_episode
+
+ROOT = Path(__file__).resolve().parent.parent / "checkpoints"
+SHIPPED = {"cartpole-balance-cody": "cody", "cartpole-balance-pixel-sac": "pixel-sac"}
+FILES = ("encoder.pt", "policy.pt", "config.json", "eval.csv", "train.csv")
+pytestmark = pytest.mark.usefixtures("one_thread")
+
+
+def _eval_rows(folder: Path) -> list[dict]:
+    with (folder / "eval.csv").open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_folder_is_complete_and_small(name):
+    folder = ROOT / name
+    for file in FILES:
+        assert (folder / file).is_file(), f"{folder / file} is missing"
+    total = sum((ROOT / n / f).stat().st_size for n in SHIPPED for f in FILES)
+    assert total < 60 * 2**20, f"shipped checkpoints take {total / 2**20:.1f} MB, the limit is 60 MB"
+
+
+@pytest.mark.parametrize("name,method", SHIPPED.items())
+def test_shipped_encoder_metadata(name, method):
+    folder = ROOT / name
+    enc = load_encoder(folder / "encoder.pt")
+    cfg = json.loads((folder / "config.json").read_text())
+    assert enc.meta["task"] == "cartpole-balance" and enc.meta["method"] == method
+    assert enc.meta["config"] == cfg, "encoder.pt's config differs from config.json"
+    assert cfg["steps"] == enc.meta["env_step"], "the checkpoint is not the end of its run"
+    assert tuple(enc.meta["obs_shape"]) == (9, 84, 84)
+    assert enc.meta["latent_dim"] == cfg["latent_dim"] == 50
+    # the paper's networks, not a shrunk demo model
+    paper = make_config("paper")
+    for key in ("num_filters", "hidden_dim", "latent_dim", "frame_stack", "image_size"):
+        assert cfg[key] == getattr(paper, key), key
+    assert int(_eval_rows(folder)[-1]["step"]) == enc.meta["env_step"]
+    # cody keeps its dynamics model (used by `cody markov`'s own-model error); pixel-sac has none
+    assert (load_dynamics(folder / "encoder.pt") is not None) == (method == "cody")
+    z = enc.encode(np.zeros((2, 9, 84, 84), dtype=np.uint8))
+    assert z.shape == (2, 50) and np.isfinite(z).all()
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_policy_encoder_matches_encoder_file(name):
+    folder = ROOT / name
+    enc, pol = load_encoder(folder / "encoder.pt"), load_policy(folder / "policy.pt")
+    assert pol.meta["env_step"] == enc.meta["env_step"]
+    for key, value in enc.encoder.state_dict().items():
+        assert torch.equal(value, pol.encoder.state_dict()[key]), key
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_policy_balances_the_pole(name):
+    """A few deterministic episodes: repeatable, and near the return the run's last evaluation logged."""
+    folder = ROOT / name
+    pol = load_policy(folder / "policy.pt")
+    final = float(_eval_rows(folder)[-1]["return_mean"])
+
+    def episode(seed: int) -> float:
+        env = make_env("cartpole-balance", seed=seed)
+        return run_episode(env, pol.act)
+
+    returns = [episode(seed) for seed in (11, 12)]
+    assert episode(11) == pytest.approx(returns[0], abs=1e-6), "a deterministic episode is not repeatable"
+    random_level = 400.0  # uniform random actions score about 300 on cartpole-balance
+    assert np.mean(returns) > random_level
+    assert np.mean(returns) > 0.8 * final, f"returns {returns} fall far below the logged {final:.0f}"
