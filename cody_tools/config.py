@@ -75,7 +75,7 @@ class TrainConfig:
     freeze_encoder: bool = _f(False, "Keep the encoder fixed: no gradient, eval mode, in no optimiser; it is also the critic's target encoder.", "transfer")
     # output
     tensorboard: bool = _f(True, "Write TensorBoard event files into the run folder.", "output")
-    progress: bool = _f(True, "Show a progress bar.", "output")
+    progress: bool = _f(True, "Show a progress bar on stderr (plain lines each minute and each eval when it is not a terminal).", "output")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-compatible dict of every field."""
