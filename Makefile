@@ -31,8 +31,8 @@ demo: $(VENV)/.installed
 	@echo "== 2/4  cody transfer: the shipped cartpole-balance CoDy encoder, frozen, learns cartpole-swingup"
 	$(BIN)/cody transfer --src cartpole-balance --dst cartpole-swingup --preset smoke --steps 2000 --run-dir $(DEMO_TRANSFER) --force
 	@echo "== 3/4  cody tsne: the shipped CoDy and pixel-sac checkpoints"
-	$(BIN)/cody tsne $(CODY) --episodes 5
-	$(BIN)/cody tsne $(PIXEL_SAC) --episodes 5
+	$(BIN)/cody tsne $(CODY) --episodes 6 --grid 20x30
+	$(BIN)/cody tsne $(PIXEL_SAC) --episodes 6 --grid 20x30
 	@echo "== 4/4  cody markov: CoDy against pixel-sac on the same observations"
 	$(BIN)/cody markov $(CODY) $(PIXEL_SAC) --episodes 6
 	@echo ""
@@ -44,7 +44,7 @@ demo: $(VENV)/.installed
 	@echo "  Markov table + plot  $(CODY)/analysis/markov.json, markov.png"
 	@echo ""
 	@echo "Explore both latent spaces in the web browser:"
-	@echo "  $(BIN)/cody browse $(CODY) $(PIXEL_SAC) --episodes 5"
+	@echo "  $(BIN)/cody browse $(CODY) $(PIXEL_SAC) --episodes 6"
 
 # Debian's chromium, driven headless by the browser tests (tests/test_browse_browser.py)
 chromium:

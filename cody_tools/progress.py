@@ -43,7 +43,7 @@ class StepProgress:
         self._stream = stream if stream is not None else sys.stderr
         self._plain = enabled and not self._stream.isatty()
         self._log_every, self._last_line = log_every_s, self._t0
-        self._step, self._ret, self._logged_ret = start, None, None
+        self._step, self._ret, self._logged_ret, self._logged_step = start, None, None, None
         self._bar = None
         if enabled and not self._plain:
             extra = [TextColumn("{task.fields[rate]} steps/s"), TextColumn("eval {task.fields[ret]}")] if training else []
@@ -64,19 +64,20 @@ class StepProgress:
 
     def line(self) -> str:
         """The plain progress line: steps done, rate, last eval return, elapsed and remaining time."""
-        rate = self._rate()
+        # too few steps for a rate: the first evaluation dominates the elapsed time
+        rate = self._rate() if self._step - self._s0 >= 0.02 * self._total else 0.0
         parts = [f"{self._description}: {min(self._step, self._total)}/{self._total}"]
         if self._training:
-            parts.append(f"{rate:.1f} steps/s")
+            parts.append(f"{rate:.1f} steps/s" if rate else "- steps/s")
             parts.append(f"eval {self._ret:.1f}" if self._ret is not None else "eval -")
         parts.append(f"elapsed {_duration(time.perf_counter() - self._t0)}")
-        if 0 < rate and self._step < self._total:
+        if rate and self._step < self._total:
             parts.append(f"left {_duration((self._total - self._step) / rate)}")
         return ", ".join(parts)
 
     def _print_line(self) -> None:
         print(self.line(), file=self._stream, flush=True)
-        self._last_line, self._logged_ret = time.perf_counter(), self._ret
+        self._last_line, self._logged_ret, self._logged_step = time.perf_counter(), self._ret, self._step
 
     def update(self, step: int, eval_return: float | None = None) -> None:
         if not self.enabled:
@@ -97,5 +98,5 @@ class StepProgress:
     def __exit__(self, exc_type: type | None, exc: BaseException | None, tb: TracebackType | None) -> None:
         if self._bar is not None:
             self._bar.stop()
-        elif self._plain and exc_type is None:
+        elif self._plain and exc_type is None and self._logged_step != self._step:
             self._print_line()

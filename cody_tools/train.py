@@ -281,11 +281,16 @@ class Trainer:
             raise NonFiniteLossError("policy action", self.env_step)
         return action
 
+    def _label(self) -> str:
+        label = f"{self.task.name} {self.method.name}"
+        if self.cfg.encoder_init:
+            label += " on a frozen encoder" if self.cfg.freeze_encoder else " from a trained encoder"
+        return label
+
     def run(self) -> TrainResult:
         cfg = self.cfg
         acc = self.metrics = MetricAccumulator()
-        with StepProgress(cfg.steps, self.env_step, f"{self.task.name} {self.method.name}",
-                          cfg.progress) as bar:
+        with StepProgress(cfg.steps, self.env_step, self._label(), cfg.progress) as bar:
             if self.env_step >= self.next_eval:
                 self._evaluate()
             step = self.env.reset()

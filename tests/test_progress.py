@@ -27,7 +27,7 @@ def test_plain_lines_every_interval_without_evals():
         for i in range(1, 4):
             bar.update(i)
     lines = log.getvalue().splitlines()
-    assert [ln.split(",")[0] for ln in lines] == ["rollouts: 1/10", "rollouts: 2/10", "rollouts: 3/10", "rollouts: 3/10"]
+    assert [ln.split(",")[0] for ln in lines] == ["rollouts: 1/10", "rollouts: 2/10", "rollouts: 3/10"]
     assert "steps/s" not in lines[0]
 
 
@@ -43,3 +43,14 @@ def test_disabled_or_failed_jobs_print_nothing_more():
     except RuntimeError:
         pass
     assert log.getvalue() == ""  # no misleading final line after an exception
+
+
+def test_no_rate_before_two_percent_of_the_job():
+    log = io.StringIO()
+    with StepProgress(1000, stream=log, log_every_s=3600) as bar:
+        bar.update(8, eval_return=5.0)     # just after the first evaluation
+        bar.update(1000, eval_return=9.0)  # the last evaluation: no second line at exit
+    lines = log.getvalue().splitlines()
+    assert len(lines) == 2, lines
+    assert "- steps/s" in lines[0] and "left" not in lines[0]
+    assert "eval 9.0" in lines[1] and "- steps/s" not in lines[1]
