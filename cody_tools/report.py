@@ -113,7 +113,7 @@ def table(runs: list[Run], steps: list[int]) -> dict[tuple[str, str], dict[int, 
                 if v is not None:
                     vals.append(v)
             mean = float(np.mean(vals)) if vals else None
-            se = float(np.std(vals, ddof=1) / math.sqrt(len(vals))) if len(vals) > 1 else (0.0 if vals else None)
+            se = float(np.std(vals, ddof=1) / math.sqrt(len(vals))) if len(vals) > 1 else None  # one seed: no error
             out[key][step] = Cell(mean, se, len(vals), len(group), missing)
     return out
 
@@ -122,7 +122,8 @@ def _fmt(cell: Cell) -> str:
     if cell.mean is None:
         return "missing"
     mark = " *" if cell.missing else ""
-    return f"{cell.mean:.0f} +- {cell.se:.0f} (n={cell.n}){mark}"
+    spread = f" +- {cell.se:.0f}" if cell.se is not None else ""
+    return f"{cell.mean:.0f}{spread} (n={cell.n}){mark}"
 
 
 def step_label(step: int) -> str:

@@ -157,7 +157,7 @@ def test_report_errors_and_cli(tmp_path):
     write_run(tmp_path / "ok", "walker-walk", "cody", 1, [(0, 10), (100_000, 600)])
     r = runner.invoke(app, ["report", str(tmp_path / "ok"), "--at", "100000", "--no-paper"])
     assert r.exit_code == 0, r.output
-    assert "600 +- 0 (n=1)" in r.output
+    assert "600 (n=1)" in r.output  # one seed: no standard error shown
     r = runner.invoke(app, ["report", str(tmp_path / "ok"), "--at", "1500,100000"])
     assert r.exit_code == 0 and "| 1500 |" in r.output and "| 100K |" in r.output
     r = runner.invoke(app, ["report", str(tmp_path / "ok"), "--at", "10k"])
