@@ -30,10 +30,10 @@ demo: $(VENV)/.installed
 	$(BIN)/cody train --task cartpole-swingup --method cody --preset smoke --steps 2000 --run-dir $(DEMO_RUN) --force
 	@echo "== 2/4  cody transfer: the shipped cartpole-balance CoDy encoder, frozen, learns cartpole-swingup"
 	$(BIN)/cody transfer --src cartpole-balance --dst cartpole-swingup --preset smoke --steps 2000 --run-dir $(DEMO_TRANSFER) --force
-	@echo "== 3/4  cody tsne: the shipped CoDy and pixel-sac checkpoints"
-	$(BIN)/cody tsne $(CODY) --episodes 6 --grid 20x30
-	$(BIN)/cody tsne $(PIXEL_SAC) --episodes 6 --grid 20x30
-	@echo "== 4/4  cody markov: CoDy against pixel-sac on the same observations"
+	@echo "== 3/4  cody tsne: the shipped CoDy and pixel-sac checkpoints (random actions: a balancing agent's frames all look alike)"
+	$(BIN)/cody tsne $(CODY) --episodes 6 --grid 20x30 --policy random
+	$(BIN)/cody tsne $(PIXEL_SAC) --episodes 6 --grid 20x30 --policy random
+	@echo "== 4/4  cody markov: CoDy against pixel-sac on the same observations (the CoDy agent's rollouts)"
 	$(BIN)/cody markov $(CODY) $(PIXEL_SAC) --episodes 6
 	@echo ""
 	@echo "Done. What the demo made:"
@@ -44,7 +44,7 @@ demo: $(VENV)/.installed
 	@echo "  Markov table + plot  $(CODY)/analysis/markov.json, markov.png"
 	@echo ""
 	@echo "Explore both latent spaces in the web browser:"
-	@echo "  $(BIN)/cody browse $(CODY) $(PIXEL_SAC) --episodes 6"
+	@echo "  $(BIN)/cody browse $(CODY) $(PIXEL_SAC) --episodes 6 --policy random"
 
 # Debian's chromium, driven headless by the browser tests (tests/test_browse_browser.py)
 chromium:
