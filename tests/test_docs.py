@@ -1,5 +1,6 @@
 """Docs stay in step with the code."""
 
+import re
 from pathlib import Path
 
 from cody_tools.config import FIELD_NAMES, config_markdown
@@ -20,3 +21,16 @@ def test_every_method_documented():
     text = DOCS.read_text()
     for name in METHODS:
         assert f"| `{name}` |" in text
+
+
+def test_relative_links_and_images_exist():
+    """Every relative link or picture in README.md and docs/*.md names a file of the repository."""
+    root = Path(__file__).resolve().parent.parent
+    broken = []
+    for page in [root / "README.md", *sorted((root / "docs").glob("*.md"))]:
+        for target in re.findall(r"\]\(([^)\s]+)\)", page.read_text()):
+            if re.match(r"[a-z]+://", target) or target.startswith("#"):
+                continue
+            if not (page.parent / target.split("#")[0]).exists():
+                broken.append(f"{page.relative_to(root)}: {target}")
+    assert not broken, broken
