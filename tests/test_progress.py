@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import io
 
+import pytest
+
 from cody_tools.progress import StepProgress
 
 
@@ -36,12 +38,10 @@ def test_disabled_or_failed_jobs_print_nothing_more():
     with StepProgress(10, stream=log, enabled=False) as bar:
         bar.update(5, eval_return=1.0)
     assert log.getvalue() == ""
-    try:
+    with pytest.raises(RuntimeError):
         with StepProgress(10, stream=log, log_every_s=3600) as bar:
             bar.update(5)
             raise RuntimeError("boom")
-    except RuntimeError:
-        pass
     assert log.getvalue() == ""  # no misleading final line after an exception
 
 
