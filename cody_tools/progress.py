@@ -38,7 +38,7 @@ class StepProgress:
                  training: bool = True, stream: TextIO | None = None, log_every_s: float = 60.0) -> None:
         self.enabled = enabled
         self._t0, self._s0 = time.perf_counter(), start
-        self._total, self._start, self._description = total, start, description
+        self._total, self._description = total, description
         self._training = training
         self._stream = stream if stream is not None else sys.stderr
         self._plain = enabled and not self._stream.isatty()
@@ -56,7 +56,7 @@ class StepProgress:
         if self._bar is not None:
             self._bar.start()
             self._task = self._bar.add_task(self._description, total=self._total,
-                                            completed=self._start, rate="-", ret="-")
+                                            completed=self._s0, rate="-", ret="-")
         return self
 
     def _rate(self) -> float:
