@@ -17,7 +17,7 @@ from cody_tools.evaluate import run_episode
 
 ROOT = Path(__file__).resolve().parent.parent / "checkpoints"
 SHIPPED = {"cartpole-balance-cody": "cody", "cartpole-balance-pixel-sac": "pixel-sac"}
-FILES = ("encoder.pt", "policy.pt", "config.json", "eval.csv", "train.csv")
+FILES = ("encoder.pt", "policy.pt", "config.json", "run_info.json", "eval.csv", "train.csv")
 pytestmark = pytest.mark.usefixtures("one_thread")
 
 
@@ -27,10 +27,12 @@ def _eval_rows(folder: Path) -> list[dict]:
 
 
 @pytest.mark.parametrize("name", SHIPPED)
-def test_shipped_folder_is_complete_and_small(name):
-    folder = ROOT / name
+def test_shipped_folder_is_complete(name):
     for file in FILES:
-        assert (folder / file).is_file(), f"{folder / file} is missing"
+        assert (ROOT / name / file).is_file(), f"{ROOT / name / file} is missing"
+
+
+def test_shipped_checkpoints_are_small():
     total = sum((ROOT / n / f).stat().st_size for n in SHIPPED for f in FILES)
     assert total < 60 * 2**20, f"shipped checkpoints take {total / 2**20:.1f} MB, the limit is 60 MB"
 
