@@ -21,7 +21,7 @@ def transfer_command(
     seed: int = typer.Option(1, help="Seed of both new agents."),
     steps: Optional[int] = typer.Option(None, help="Environment steps on dst (default: the preset's)."),
     preset: str = typer.Option("paper", help="paper, cpu or smoke."),
-    baseline: bool = typer.Option(True, "--baseline/--no-baseline", help="Also train pixel-sac from scratch on dst."),
+    baseline: str = typer.Option("pixel-sac", help="Scratch baseline on dst: pixel-sac (the paper's, no augmentation), rad (SAC + random shifts) or none."),
     finetune: bool = typer.Option(False, "--finetune", help="Train the encoder too (not in the paper)."),
     run_dir: Optional[Path] = typer.Option(None, help="Output folder (default: checkpoints/transfer-<src>-to-<dst>-<method>-seed<N>)."),
     allow_cross_domain: bool = typer.Option(False, "--allow-cross-domain", help="Permit src and dst of different domains."),
@@ -31,7 +31,7 @@ def transfer_command(
     batch_size: Optional[int] = typer.Option(None, help="Batch size (default: the preset's or the task's)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show progress bars."),
 ) -> None:
-    """Learn dst with the src encoder frozen, and pixel-sac from scratch with the same budget."""
+    """Learn dst with the src encoder frozen, and a baseline (pixel-sac) from scratch with the same budget."""
     overrides = {k: v for k, v in {"eval_every": eval_every, "batch_size": batch_size}.items() if v is not None}
     cfg = TransferConfig(src=src, dst=dst, ckpt=str(ckpt) if ckpt else None, method=method, seed=seed,
                          steps=steps, preset=preset, baseline=baseline, finetune=finetune,

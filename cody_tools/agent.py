@@ -51,12 +51,15 @@ def frozen(module: nn.Module) -> Iterator[None]:
 class Agent:
     """SAC (SAC-AE flavour) with the encoder trained by the critic and the method's auxiliary loss.
 
-    Every parameter belongs to exactly one optimiser. The encoder sits in the critic's
-    optimiser and takes one Adam step per update on the sum of the critic gradient and the
-    auxiliary gradient, the latter scaled by ``encoder_lr / critic_lr``. For plain gradient
-    descent that is the paper's two steps (rho_c on L_Q, rho_e on L_aux) in one; Adam
-    normalises the sum, so the scale sets the auxiliary gradient's weight relative to the
-    critic's rather than an absolute step size (see docs/training.md).
+    ``encoder_update="separate"`` (the default, paper Algorithm 1): the encoder is in two Adam
+    optimisers with their own states, the critic's (rho_c, stepped on grad L_Q alone) and the
+    auxiliary one's (rho_e, stepped on grad L_aux alone), each stepping it once per update. Both
+    gradients come from one forward pass of the encoder, at the parameters before either step.
+
+    ``encoder_update="joint"`` (a cheaper approximation, not the paper's): the encoder sits in
+    the critic's optimiser only and takes one Adam step on grad L_Q + (rho_e / rho_c) grad L_aux.
+    Adam normalises the sum, so the scale sets the auxiliary gradient's weight relative to the
+    critic's rather than a step size (see docs/training.md).
     """
 
     def __init__(self, cfg: TrainConfig, obs_shape: tuple[int, ...], action_dim: int,
@@ -108,13 +111,16 @@ class Agent:
         cfg = self.cfg
         # fused: one kernel over all of an optimiser's tensors (CPU and CUDA)
         adam = functools.partial(torch.optim.Adam, fused=True)
+        self.separate = cfg.encoder_update == "separate" and self.aux is not None
+        encoder = self.trainable(self.encoder)
         self.optimizers: dict[str, torch.optim.Optimizer] = {
-            "critic": adam(list(self.critic.parameters()) + self.trainable(self.encoder), lr=cfg.critic_lr),
+            "critic": adam(list(self.critic.parameters()) + encoder, lr=cfg.critic_lr),
             "actor": adam(self.actor.parameters(), lr=cfg.actor_lr),
             "alpha": adam([self.log_alpha], lr=cfg.alpha_lr, betas=(cfg.alpha_beta, 0.999)),
         }
         if self.aux is not None:
-            self.optimizers["aux"] = adam(self.aux.online_parameters(), lr=cfg.encoder_lr)
+            own = self.aux.online_parameters() + (encoder if self.separate else [])
+            self.optimizers["aux"] = adam(own, lr=cfg.encoder_lr)
         self.aux_grad_scale = cfg.encoder_lr / cfg.critic_lr
 
     @staticmethod
@@ -157,8 +163,9 @@ class Agent:
 
     # learning
     def _views(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
-        """Augmented (first view, second view or None, next observation)."""
-        if not self.spec.pixels:
+        """(First view, second view or None, next observation): randomly shifted for the
+        methods that augment, the observations themselves for pixel-sac and state-sac."""
+        if not self.spec.augment:
             return batch.obs, None, batch.next_obs
         pad = self.cfg.aug_pad
         needs_second = bool({"mvmi", "curl"}.intersection(self.spec.objectives))
@@ -215,24 +222,55 @@ class Agent:
         z2 = z2.float() if z2 is not None else None
         critic_loss, q_mean = self._critic_loss(z1, z_next, batch)
         metrics = {"losses/critic": critic_loss.detach(), "train/q_mean": q_mean.detach()}
-        loss = critic_loss
+        aux_total = None
         if self.aux is not None:
-            aux_total, parts = self.aux(scale_grad(z1, self.aux_grad_scale), z2, z_next, batch.action)
-            loss = loss + aux_total
+            # joint: the auxiliary gradient reaches the encoder scaled, inside the critic's step
+            aux_total, parts = self.aux(z1 if self.separate else scale_grad(z1, self.aux_grad_scale),
+                                        z2, z_next, batch.action)
             metrics["losses/aux_total"] = aux_total.detach()
             metrics.update({f"losses/{k}": v.detach() for k, v in parts.items()})
+        if self.separate:
+            aux_grads = self._separate_grads(critic_loss, aux_total)
+            self.optimizers["critic"].step()
+        else:
+            self._joint_step(critic_loss if aux_total is None else critic_loss + aux_total)
+        if self.num_updates % self.cfg.actor_update_freq == 0:
+            metrics.update(self._actor_step(z1.detach()))
+        if self.separate:
+            # the paper's order: critic, actor, then the auxiliary step (on its own gradient)
+            self._set_grads(self.optimizers["aux"], aux_grads)
+            self.optimizers["aux"].step()
+        if self.num_updates % self.cfg.target_update_freq == 0:
+            self.update_targets()
+        self.num_updates += 1
+        return metrics
+
+    def _joint_step(self, loss: torch.Tensor) -> None:
+        """One backward of the summed loss; the critic's (and auxiliary) optimisers step."""
         names = ["critic"] + (["aux"] if self.aux is not None else [])
         for n in names:
             self.optimizers[n].zero_grad(set_to_none=True)
         loss.backward()
         for n in names:
             self.optimizers[n].step()
-        if self.num_updates % self.cfg.actor_update_freq == 0:
-            metrics.update(self._actor_step(z1.detach()))
-        if self.num_updates % self.cfg.target_update_freq == 0:
-            self.update_targets()
-        self.num_updates += 1
-        return metrics
+
+    def _separate_grads(self, critic_loss: torch.Tensor, aux_loss: torch.Tensor) -> list[torch.Tensor | None]:
+        """Both gradients from one forward pass: grad L_Q is left in the critic optimiser's
+        parameters (encoder included); grad L_aux, for the auxiliary optimiser's, is returned."""
+        critic_opt, aux_opt = self.optimizers["critic"], self.optimizers["aux"]
+        critic_params, aux_params = self._params(critic_opt), self._params(aux_opt)
+        grads = torch.autograd.grad(critic_loss, critic_params, retain_graph=True, allow_unused=True)
+        aux_grads = list(torch.autograd.grad(aux_loss, aux_params, allow_unused=True))
+        self._set_grads(critic_opt, list(grads))
+        return aux_grads
+
+    @staticmethod
+    def _params(opt: torch.optim.Optimizer) -> list[torch.Tensor]:
+        return [p for g in opt.param_groups for p in g["params"]]
+
+    def _set_grads(self, opt: torch.optim.Optimizer, grads: list[torch.Tensor | None]) -> None:
+        for p, g in zip(self._params(opt), grads, strict=True):
+            p.grad = g
 
     def update_targets(self) -> None:
         """EMA steps of every target network."""

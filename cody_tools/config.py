@@ -24,7 +24,7 @@ class TrainConfig:
 
     # run
     task: str = _f("cartpole-swingup", "Task name `domain-task` (see `cody_tools.envs.TASKS`).", "run")
-    method: str = _f("cody", "cody, non-tem, non-pred, non-mv, curl, pixel-sac or state-sac.", "run")
+    method: str = _f("cody", "cody, non-tem, non-pred, non-mv, curl, pixel-sac, rad or state-sac.", "run")
     seed: int = _f(1, "Seed of networks, replay sampling and environments.", "run")
     steps: int = _f(500_000, "Training budget in environment steps (simulator frames).", "run")
     device: str = _f("auto", "auto (CUDA when available), cpu or cuda.", "run")
@@ -53,7 +53,8 @@ class TrainConfig:
     # optimisation
     actor_lr: float = _f(1e-3, "Actor learning rate (rho_a).", "optim")
     critic_lr: float = _f(1e-3, "Critic learning rate (rho_c); also the encoder's step size for the critic loss.", "optim")
-    encoder_lr: float = _f(1e-5, "Auxiliary learning rate (rho_e): encoder (auxiliary loss), action encoder, transition model, bilinear W. The authors' launcher used 1e-3.", "optim")
+    encoder_lr: float = _f(1e-3, "Auxiliary learning rate (rho_e): encoder (auxiliary loss), action encoder, transition model, bilinear W. 1e-3 is the authors' launcher and CURL's value; the paper's table prints 1e-5.", "optim")
+    encoder_update: str = _f("separate", "separate: the encoder takes two Adam steps per update, rho_c on grad L_Q and rho_e on grad L_aux, each in its own optimiser (paper Algorithm 1); joint: one Adam step on grad L_Q + (rho_e/rho_c) grad L_aux (a cheaper approximation, not the paper's).", "optim")
     alpha_lr: float = _f(1e-4, "Temperature learning rate.", "optim")
     alpha_beta: float = _f(0.5, "Adam beta1 of the temperature optimiser.", "optim")
     init_temperature: float = _f(0.1, "Initial SAC temperature alpha.", "optim")
@@ -110,6 +111,9 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 FIELD_NAMES = tuple(f.name for f in dataclasses.fields(TrainConfig))
+ENCODER_UPDATES = ("separate", "joint")
+# what a config.json written before a field existed meant by it (the behaviour of that version)
+LEGACY_VALUES: dict[str, Any] = {"encoder_update": "joint"}
 
 
 def field_docs() -> list[tuple[str, str, Any, str, str]]:
@@ -142,9 +146,19 @@ def make_config(preset: str = "paper", **overrides: Any) -> TrainConfig:
     return TrainConfig(**values)
 
 
+def legacy_fields(data: dict[str, Any]) -> dict[str, Any]:
+    """Fields a saved config lacks because it predates them, with the value that version used."""
+    return {k: v for k, v in LEGACY_VALUES.items() if k not in data}
+
+
 def config_from_dict(data: dict[str, Any]) -> TrainConfig:
-    """Rebuild a config saved by ``to_dict`` (unknown keys from other versions are dropped)."""
-    return TrainConfig(**{k: v for k, v in data.items() if k in FIELD_NAMES})
+    """Rebuild a config saved by ``to_dict``.
+
+    Unknown keys from other versions are dropped; a field the saved config predates takes the
+    value its version used (``LEGACY_VALUES``: a config without ``encoder_update`` is ``joint``).
+    """
+    values = {k: v for k, v in data.items() if k in FIELD_NAMES}
+    return TrainConfig(**{**legacy_fields(data), **values})
 
 
 def config_markdown() -> str:

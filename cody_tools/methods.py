@@ -18,12 +18,14 @@ DYNAMICS_OBJECTIVES = frozenset({"mvmi", "tmi", "pred"})
 
 @dataclass(frozen=True)
 class MethodSpec:
-    """What a method trains: its auxiliary objectives, and whether it sees pixels."""
+    """What a method trains: its auxiliary objectives, whether it sees pixels, and whether its
+    SAC update sees randomly shifted observations."""
 
     name: str
     objectives: tuple[str, ...]
     pixels: bool
     description: str
+    augment: bool = True
 
     @property
     def uses_dynamics(self) -> bool:
@@ -37,8 +39,10 @@ METHODS: dict[str, MethodSpec] = {m.name: m for m in [
     MethodSpec("non-pred", ("mvmi", "tmi"), True, "CoDy without L_pred"),
     MethodSpec("non-mv", ("tmi", "pred"), True, "CoDy without L_MVMI"),
     MethodSpec("curl", ("curl",), True, "CURL: InfoNCE between two views of one observation"),
-    MethodSpec("pixel-sac", (), True, "SAC from pixels, no auxiliary loss"),
-    MethodSpec("state-sac", (), False, "SAC on the proprioceptive state, no encoder"),
+    MethodSpec("pixel-sac", (), True, "vanilla SAC from pixels: no auxiliary loss, no augmentation (the paper's Pixel SAC)",
+               augment=False),
+    MethodSpec("rad", (), True, "RAD: SAC from pixels on randomly shifted observations, no auxiliary loss"),
+    MethodSpec("state-sac", (), False, "SAC on the proprioceptive state, no encoder", augment=False),
 ]}
 
 

@@ -48,7 +48,7 @@ def _method_label(cfg: dict, path: Path) -> str:
         src = Path(cfg["encoder_init"]).parent.name
         return f"transfer[{'finetuned' if not cfg.get('freeze_encoder', True) else 'frozen'} {src}]"
     if path.name == "baseline" and path.parent.name.startswith("seed"):
-        return "pixel-sac (transfer baseline)"
+        return f"{cfg['method']} (transfer baseline)"
     return cfg["method"]
 
 

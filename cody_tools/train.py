@@ -6,10 +6,11 @@ import csv
 import io
 import json
 import shutil
+import sys
 import time
 from dataclasses import dataclass, replace
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable, Iterable
 
 import numpy as np
 import torch
@@ -18,7 +19,7 @@ from . import __version__
 from .agent import Agent
 from .checkpoints import (ENCODER_FORMAT, encoder_arch, load_snapshot, read_checkpoint, save_encoder,
                           save_policy, save_snapshot)
-from .config import TrainConfig, config_from_dict
+from .config import ENCODER_UPDATES, TrainConfig, config_from_dict, legacy_fields
 from .device import device_name, resolve_device
 from .envs import DMCEnv, TaskSpec, get_task, make_env
 from .errors import NonFiniteLossError, UsageError
@@ -67,6 +68,8 @@ def resolve_task_settings(cfg: TrainConfig) -> tuple[TaskSpec, MethodSpec, Train
     for name in ("actor_lr", "critic_lr", "encoder_lr", "alpha_lr", "init_temperature"):
         if not getattr(cfg, name) > 0:
             raise UsageError(f"{name} must be positive, got {getattr(cfg, name)}")
+    if cfg.encoder_update not in ENCODER_UPDATES:
+        raise UsageError(f"encoder_update must be one of {', '.join(ENCODER_UPDATES)}, got {cfg.encoder_update!r}")
     cfg = replace(cfg, task=task.name,
                   action_repeat=cfg.action_repeat or task.action_repeat,
                   batch_size=cfg.batch_size or task.batch_size)
@@ -129,21 +132,28 @@ def prepare_run_dir(run_dir: Path, resume: bool, force: bool) -> None:
     run_dir.mkdir(parents=True, exist_ok=True)
 
 
-def check_resume_config(saved: TrainConfig, cfg: TrainConfig) -> TrainConfig:
-    """The saved config, with the fields a resume may change taken from ``cfg``."""
+def check_resume_config(saved: TrainConfig, cfg: TrainConfig,
+                        legacy: Iterable[str] = ()) -> TrainConfig:
+    """The saved config, with the fields a resume may change taken from ``cfg``.
+
+    Fields named in ``legacy`` (absent from an older config.json) keep the saved run's value.
+    """
     for name in saved.to_dict():
+        if name in legacy:
+            continue
         if name not in RESUMABLE_FIELDS and getattr(saved, name) != getattr(cfg, name):
             raise UsageError(f"cannot resume with {name}={getattr(cfg, name)!r}: the run was started "
                              f"with {name}={getattr(saved, name)!r}")
     return replace(saved, **{n: getattr(cfg, n) for n in RESUMABLE_FIELDS})
 
 
-def load_run_config(run_dir: Path) -> TrainConfig:
-    """The config.json of an existing run folder."""
+def load_run_config(run_dir: Path) -> tuple[TrainConfig, dict[str, Any]]:
+    """The config.json of an existing run folder, and the fields it predates (with their values)."""
     path = Path(run_dir) / "config.json"
     if not path.is_file():
         raise UsageError(f"{path} does not exist")
-    return config_from_dict(json.loads(path.read_text()))
+    data = json.loads(path.read_text())
+    return config_from_dict(data), legacy_fields(data)
 
 
 class Trainer:
@@ -344,7 +354,11 @@ def train(cfg: TrainConfig, run_dir: str | Path | None = None, *, resume: bool =
     run_dir = Path(run_dir) if run_dir is not None else default_run_dir(resolved)
     prepare_run_dir(run_dir, resume, force)
     if resume:
-        resolved = check_resume_config(load_run_config(run_dir), resolved)
+        saved, legacy = load_run_config(run_dir)
+        for name, value in legacy.items():
+            print(f"note: {run_dir / 'config.json'} predates the field {name}; this run continues "
+                  f"with {name}={value}, as it was trained", file=sys.stderr)
+        resolved = check_resume_config(saved, resolved, legacy)
     atomic_write_text(run_dir / "config.json", resolved.to_json() + "\n")
     device = resolve_device(resolved.device)
     atomic_write_text(run_dir / "run_info.json", json.dumps(

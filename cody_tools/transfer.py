@@ -18,6 +18,17 @@ from .train import train
 # the paper's pairs (section "Generalization")
 PAPER_PAIRS = (("cartpole-balance", "cartpole-swingup"), ("walker-walk", "walker-run"),
                ("walker-walk", "walker-stand"))
+# scratch baselines: the paper's vanilla Pixel SAC, or RAD (SAC + random shifts)
+BASELINES = ("pixel-sac", "rad")
+
+
+def check_baseline(name: str | None) -> str | None:
+    """The scratch baseline's method, or None for none ("none" also means none)."""
+    if name is None or name == "none":
+        return None
+    if name not in BASELINES:
+        raise UsageError(f"unknown baseline '{name}'; choose one of: {', '.join(BASELINES)}, none")
+    return name
 
 
 @dataclass
@@ -31,7 +42,7 @@ class TransferConfig:
     seed: int = 1
     steps: int | None = None
     preset: str = "paper"
-    baseline: bool = True
+    baseline: str | None = "pixel-sac"
     finetune: bool = False
     run_dir: str | None = None
     allow_cross_domain: bool = False
@@ -100,6 +111,7 @@ def run_transfer(cfg: TransferConfig) -> TransferResult:
     every seed present in ``run_dir`` (mean and 95% band).
     """
     src, dst, ckpt, enc = check_pair(cfg)
+    baseline = check_baseline(cfg.baseline)
     run_dir = Path(cfg.run_dir) if cfg.run_dir else \
         Path("checkpoints") / f"transfer-{src}-to-{dst}-{cfg.method}-seed{cfg.seed}"
     enc_meta = enc.meta["config"]
@@ -117,16 +129,18 @@ def run_transfer(cfg: TransferConfig) -> TransferResult:
     train(frozen, seed_dir / "transfer", resume=cfg.resume and (seed_dir / "transfer" / "snapshot.pt").exists(),
           force=cfg.force)
     baseline_eval = None
-    if cfg.baseline:
-        train(base, seed_dir / "baseline", resume=cfg.resume and (seed_dir / "baseline" / "snapshot.pt").exists(),
+    if baseline:
+        train(replace(base, method=baseline), seed_dir / "baseline", resume=cfg.resume and (seed_dir / "baseline" / "snapshot.pt").exists(),
               force=cfg.force)
         baseline_eval = _read_eval(seed_dir / "baseline" / "eval.csv")
     transfer_eval = _read_eval(seed_dir / "transfer" / "eval.csv")
     plot = transfer_png(run_dir, f"{src} -> {dst} ({cfg.method} encoder, {'finetuned' if cfg.finetune else 'frozen'})")
-    return TransferResult(run_dir, transfer_eval, baseline_eval, plot, summary_table(transfer_eval, baseline_eval))
+    return TransferResult(run_dir, transfer_eval, baseline_eval, plot,
+                          summary_table(transfer_eval, baseline_eval, baseline or "pixel-sac"))
 
 
-def summary_table(transfer_eval: list[dict], baseline_eval: list[dict] | None) -> str:
+def summary_table(transfer_eval: list[dict], baseline_eval: list[dict] | None,
+                  baseline: str = "pixel-sac") -> str:
     """Return at the middle and at the final evaluation, for both agents."""
     mid = transfer_eval[len(transfer_eval) // 2]
     last = transfer_eval[-1]
@@ -134,7 +148,7 @@ def summary_table(transfer_eval: list[dict], baseline_eval: list[dict] | None) -
     lines.append(f"| transfer | {mid['step']} | {mid['return_mean']:.1f} | {last['step']} | {last['return_mean']:.1f} |")
     if baseline_eval:
         bm, bl = baseline_eval[len(baseline_eval) // 2], baseline_eval[-1]
-        lines.append(f"| scratch pixel-sac | {bm['step']} | {bm['return_mean']:.1f} | {bl['step']} | "
+        lines.append(f"| scratch {baseline} | {bm['step']} | {bm['return_mean']:.1f} | {bl['step']} | "
                      f"{bl['return_mean']:.1f} |")
     return "\n".join(lines)
 
@@ -147,14 +161,23 @@ def seed_curves(run_dir: Path, agent: str) -> dict[int, list[dict]]:
     return out
 
 
+def baseline_method(run_dir: Path) -> str:
+    """The method of the scratch baseline runs in ``run_dir`` (read off their config.json)."""
+    methods = sorted({json.loads(p.read_text()).get("method", "?")
+                      for p in Path(run_dir).glob("seed*/baseline/config.json")})
+    return "/".join(methods) or "pixel-sac"
+
+
 def transfer_png(run_dir: Path, title: str) -> Path:
     """Learning curves of transfer and baseline over every seed in ``run_dir``."""
     fig = new_figure(7, 4.5)
     ax = fig.add_subplot()
-    for agent, label in (("transfer", "frozen encoder + new SAC"), ("baseline", "pixel-sac from scratch")):
+    for agent in ("transfer", "baseline"):
         curves = seed_curves(run_dir, agent)
         if not curves:
             continue
+        label = "frozen encoder + new SAC" if agent == "transfer" else \
+            f"{baseline_method(run_dir)} from scratch"
         steps, mean, half = mean_band([{r["step"]: r["return_mean"] for r in c} for c in curves.values()])
         ax.plot(steps, mean, label=f"{label} ({len(curves)} seed{'s' if len(curves) > 1 else ''})")
         ax.fill_between(steps, mean - half, mean + half, alpha=0.25)

@@ -67,7 +67,7 @@ def test_frozen_encoder_is_bit_identical_and_heads_learn(smoke_run, tmp_path, in
 
 
 def test_finetune_changes_the_encoder(smoke_run, tmp_path):
-    res = transfer(smoke_run, tmp_path, finetune=True, baseline=False)
+    res = transfer(smoke_run, tmp_path, finetune=True, baseline=None)
     source = torch.load(smoke_run / "encoder.pt", weights_only=True)["encoder"]
     tuned = torch.load(res.run_dir / "seed1" / "transfer" / "encoder.pt", weights_only=True)["encoder"]
     assert any(not torch.equal(source[k], tuned[k]) for k in source)
@@ -106,9 +106,9 @@ def test_missing_default_checkpoint_prints_train_command(tmp_path, monkeypatch):
 
 
 def test_existing_transfer_folder_is_not_overwritten(smoke_run, tmp_path):
-    transfer(smoke_run, tmp_path, baseline=False)
+    transfer(smoke_run, tmp_path, baseline=None)
     with pytest.raises(UsageError, match="already exists"):
-        transfer(smoke_run, tmp_path, baseline=False)
+        transfer(smoke_run, tmp_path, baseline=None)
 
 
 def test_default_checkpoint_prefers_a_trained_run_then_the_shipped_one(tmp_path, monkeypatch):
