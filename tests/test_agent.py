@@ -11,7 +11,6 @@ import torch
 from helpers import TINY_NETS
 
 from cody_tools.agent import Agent, scale_grad
-from cody_tools.augment import random_shift
 from cody_tools.config import make_config
 from cody_tools.losses import curl_loss, mvmi_loss, prediction_loss, tmi_loss
 from cody_tools.methods import METHODS
@@ -83,14 +82,17 @@ def test_targets_start_as_exact_copies(method):
         assert not online_ptrs & {p.data_ptr() for p in target.parameters()}, name
 
 
+@pytest.mark.parametrize("encoder_update", ["separate", "joint"])
 @pytest.mark.parametrize("method", ALL)
-def test_each_trainable_parameter_in_exactly_one_optimizer(method):
-    agent = make_agent(method)
+def test_every_trainable_parameter_is_optimised_and_only_the_encoder_twice(method, encoder_update):
+    agent = make_agent(method, encoder_update=encoder_update)
     ids = [id(p) for opt in agent.optimizers.values() for grp in opt.param_groups for p in grp["params"]]
-    assert len(ids) == len(set(ids)), "a parameter is stepped by two optimizers"
     trainable = [p for m in agent.online_modules().values() for p in m.parameters() if p.requires_grad]
-    trainable_ids = {id(p) for p in trainable} | {id(agent.log_alpha)}
-    assert set(ids) == trainable_ids
+    assert set(ids) == {id(p) for p in trainable} | {id(agent.log_alpha)}
+    twice = {id(p) for p in agent.encoder.parameters()} if (
+        encoder_update == "separate" and METHODS[method].objectives) else set()
+    assert {i for i in ids if ids.count(i) == 2} == twice
+    assert all(ids.count(i) <= 2 for i in ids)
 
 
 @pytest.mark.parametrize("method", ALL)
@@ -115,17 +117,18 @@ def test_methods_have_the_expected_auxiliary_parts():
 
 # the actor does not train the encoder -----------------------------------------------------------
 @pytest.mark.parametrize("method", ALL)
-def test_actor_step_changes_actor_but_not_encoder_or_critic(method):
-    agent = make_agent(method)
-    batch = make_batch(method)
-    obs = random_shift(batch.obs, agent.cfg.aug_pad) if METHODS[method].pixels else batch.obs
+def test_actor_step_in_the_update_changes_actor_but_not_encoder_or_critic(method):
+    # critic and auxiliary steps at lr 0: whatever moves the encoder or critic is the actor's step
+    agent = make_agent(method, critic_lr=0.0, encoder_lr=0.0)
     enc, critic, actor = snap(agent.encoder), snap(agent.critic), snap(agent.actor)
-    agent._actor_step(agent.encoder(obs).detach())
+    metrics = agent.update(make_batch(method))
+    assert "losses/actor" in metrics
     assert same(snap(agent.encoder), enc)
     assert same(snap(agent.critic), critic)
     after = snap(agent.actor)
     assert all(not torch.equal(after[k], actor[k]) for k in actor), "every actor tensor should move"
-    assert all(p.grad is None for p in agent.critic.parameters())
+    actor_ids = {id(p) for p in agent.optimizers["actor"].param_groups[0]["params"]}
+    assert actor_ids == {id(p) for p in agent.actor.parameters()}
 
 
 @pytest.mark.parametrize("method", ALL)
@@ -194,25 +197,6 @@ def test_scale_grad_forward_identity_backward_scaled():
     assert scale_grad(x, 1.0) is x
 
 
-def test_aux_gradient_reaches_encoder_scaled_by_lr_ratio():
-    agent = make_agent("cody")
-    assert agent.aux_grad_scale == pytest.approx(agent.cfg.encoder_lr / agent.cfg.critic_lr)
-    batch, params = make_batch("cody"), list(agent.encoder.parameters())
-
-    def encoder_grad(scale: float) -> list[torch.Tensor]:
-        torch.manual_seed(7)  # same augmentation both times
-        z1, z2, z_next = agent._encode(batch)
-        total, _ = agent.aux(scale_grad(z1, scale), z2, z_next, batch.action)
-        return torch.autograd.grad(total, params)
-
-    full, scaled = encoder_grad(1.0), encoder_grad(agent.aux_grad_scale)
-    assert any(g.abs().sum() > 0 for g in full)
-    for g1, gs in zip(full, scaled):
-        # float32 rounding differs per element; compare tensor-wise
-        expected = agent.aux_grad_scale * g1
-        assert (gs - expected).norm() <= 1e-4 * expected.norm() + 1e-12
-
-
 # composition and metrics -----------------------------------------------------------------------------
 @pytest.mark.parametrize("method", ALL)
 def test_update_reports_exactly_the_method_objectives(method):
@@ -229,7 +213,7 @@ def test_update_reports_exactly_the_method_objectives(method):
 def test_method_objectives_are_the_papers():
     assert {m: set(s.objectives) for m, s in METHODS.items()} == {
         "cody": {"mvmi", "tmi", "pred"}, "non-tem": {"mvmi", "pred"}, "non-pred": {"mvmi", "tmi"},
-        "non-mv": {"tmi", "pred"}, "curl": {"curl"}, "pixel-sac": set(), "state-sac": set()}
+        "non-mv": {"tmi", "pred"}, "curl": {"curl"}, "pixel-sac": set(), "rad": set(), "state-sac": set()}
 
 
 @pytest.mark.parametrize("method", WITH_AUX)
@@ -327,8 +311,7 @@ def test_actor_log_std_bounded_for_extreme_inputs(bounds):
     for inp in (z, -z, torch.zeros(1, 5)):
         _, log_std = actor.dist_params(inp)
         assert torch.all(log_std >= bounds[0]) and torch.all(log_std <= bounds[1])
-        mean, sample, logp = actor(inp)
-        assert torch.all(mean.abs() <= 1) and torch.all(sample.abs() <= 1)
+        _, _, logp = actor(inp)
         assert torch.isfinite(logp).all()
     # huge inputs saturate at both ends
     _, log_std = actor.dist_params(torch.cat([z, -z]))

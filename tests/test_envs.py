@@ -122,6 +122,16 @@ def test_alias_and_registry():
     assert isinstance(spec, TaskSpec) and len(TASKS) == 9
 
 
+# the paper's per-task table (SPEC: action repeat, batch); transfer tasks take their domain's
+PAPER_TASKS = {"ball_in_cup-catch": (4, 256), "finger-spin": (2, 256), "reacher-easy": (4, 256),
+               "cartpole-swingup": (8, 256), "walker-walk": (2, 256), "cheetah-run": (4, 512),
+               "cartpole-balance": (8, 256), "walker-run": (2, 256), "walker-stand": (2, 256)}
+
+
+def test_every_task_has_the_papers_action_repeat_and_batch():
+    assert {n: (t.action_repeat, t.batch_size) for n, t in TASKS.items()} == PAPER_TASKS
+
+
 @pytest.mark.parametrize(
     "kwargs, name",
     [

@@ -80,7 +80,7 @@ def test_resume_after_interruption_has_no_duplicate_rows(tmp_path):
     assert [int(r["step"]) for r in read_rows(run / "train.csv")] == [80, 160, 240]
     snap = load_snapshot(run / "snapshot.pt")
     assert snap["env_step"] == 160
-    saved_replay_n = snap["replay"]["n"] if "n" in snap["replay"] else None
+    saved_replay_n = snap["replay"]["n"]
     result = train(cfg, run, resume=True)
     assert result.env_step == 320
     assert [int(r["step"]) for r in read_rows(run / "train.csv")] == [80, 160, 240, 320]
@@ -89,8 +89,9 @@ def test_resume_after_interruption_has_no_duplicate_rows(tmp_path):
     assert episodes == sorted(set(episodes))
     final = load_snapshot(run / "snapshot.pt")
     assert final["env_step"] == 320 and final["agent"]["num_updates"] > snap["agent"]["num_updates"]
-    if saved_replay_n is not None:
-        assert final["replay"]["n"] > saved_replay_n
+    # items held: one per transition (env steps / repeat 8) plus each episode's first frame
+    # (begun at env steps 0, 80, 160; then again at 160 on resume, 240 and 320)
+    assert saved_replay_n == 160 // 8 + 3 and final["replay"]["n"] == 320 // 8 + 6
 
 
 def test_resume_restores_replay_and_agent(tmp_path):
