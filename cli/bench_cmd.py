@@ -14,7 +14,9 @@ from .common import handle_errors
 @handle_errors
 def bench_command(
     task: str = typer.Option("cartpole-swingup", help="Task whose action space and env are used."),
-    methods: str = typer.Option("cody,curl,pixel-sac", help="Comma-separated methods; pixel-sac is always added for the ratios."),
+    methods: str = typer.Option("cody,curl,pixel-sac,rad", help="Comma-separated methods; pixel-sac is always added for the ratios."),
+    encoder_updates: str = typer.Option("separate,joint", help="Encoder updates to time for methods with an auxiliary loss (separate, joint); joint rows are labelled name[joint]."),
+    reference: bool = typer.Option(True, "--reference/--no-reference", help="Also time CoDy with the authors' pass structure (3 online fwd, 3 target fwd, 2 bwd), for the x authors' passes column."),
     batch: int = typer.Option(128, help="Batch size of every update."),
     device: str = typer.Option("auto", help="auto, cpu or cuda."),
     repeats: int = typer.Option(10, help="Timed updates per method (after warm-up)."),
@@ -26,7 +28,8 @@ def bench_command(
 ) -> None:
     """Measure ms per update for each method, their ratio to pixel-sac, sampling and env step times."""
     cfg = BenchConfig(task=task, methods=[m.strip() for m in methods.split(",") if m.strip()],
-                      batch=batch, device=device, repeats=repeats, warmup=warmup,
+                      encoder_updates=[u.strip() for u in encoder_updates.split(",") if u.strip()],
+                      reference=reference, batch=batch, device=device, repeats=repeats, warmup=warmup,
                       env_steps=env_steps, amp=amp, compile=compile)
     say = None if as_json else (lambda msg: typer.echo(f"  {msg}", err=True))
     result = run_bench(cfg, progress=say)

@@ -8,6 +8,7 @@ from typing import Any, Optional
 import typer
 
 from cody_tools.config import TrainConfig, make_config
+from cody_tools.methods import METHODS
 from cody_tools.train import train
 
 from .common import handle_errors, with_config_options
@@ -19,7 +20,7 @@ _EXPLICIT = ("task", "method", "seed", "steps", "device")
 @handle_errors
 def train_command(
     task: str = typer.Option("cartpole-swingup", help="Task name, e.g. walker-walk."),
-    method: str = typer.Option("cody", help="cody, non-tem, non-pred, non-mv, curl, pixel-sac, state-sac."),
+    method: str = typer.Option("cody", help=", ".join(METHODS) + " (docs/training.md, Methods)."),
     seed: int = typer.Option(1, help="Random seed."),
     steps: Optional[int] = typer.Option(None, help="Environment steps to train (default: the preset's)."),
     preset: str = typer.Option("paper", help="paper (the paper's budget), cpu (about an hour on 2 CPU cores) or smoke (minutes on a CPU)."),

@@ -1,6 +1,6 @@
 """cody_tools: train pixel-based RL agents with CoDy and analyse what their encoders learned."""
 
-__version__ = "0.1.0"
+__version__ = "0.2.0"
 
 from .checkpoints import LoadedEncoder, LoadedPolicy, load_encoder, load_policy
 from .config import PRESETS, TrainConfig, make_config

@@ -7,6 +7,7 @@ the same run.
 
 from __future__ import annotations
 
+import functools
 import statistics
 import time
 from dataclasses import dataclass, field
@@ -16,8 +17,9 @@ import numpy as np
 import torch
 
 from .agent import Agent
+from .bench_reference import AUTHORS_PASSES, AuthorsPassesUpdate
 from .augment import random_shift
-from .config import make_config
+from .config import ENCODER_UPDATES, make_config
 from .device import device_name, resolve_device
 from .envs import get_task, make_env
 from .errors import UsageError
@@ -25,6 +27,7 @@ from .methods import METHODS, get_method
 from .replay import Batch, ReplayBuffer
 
 BASELINE = "pixel-sac"
+REFERENCE = "cody[authors' passes]"
 
 
 @dataclass
@@ -32,7 +35,11 @@ class BenchConfig:
     """What ``run_bench`` measures."""
 
     task: str = "cartpole-swingup"
-    methods: list[str] = field(default_factory=lambda: ["cody", "curl", "pixel-sac"])
+    methods: list[str] = field(default_factory=lambda: ["cody", "curl", "pixel-sac", "rad"])
+    # each method with an auxiliary loss is timed under every listed encoder update
+    encoder_updates: list[str] = field(default_factory=lambda: ["separate", "joint"])
+    # also time the CoDy update with the authors' pass structure (bench_reference.py)
+    reference: bool = True
     batch: int = 128
     device: str = "auto"
     repeats: int = 10
@@ -108,9 +115,10 @@ def run_bench(cfg: BenchConfig, progress: Callable[[str], None] | None = None) -
     """Measure and return every figure as a JSON-compatible dict.
 
     Keys: ``device``, ``device_name``, ``torch``, ``threads``, ``batch``, ``task``, ``amp``,
-    ``compile``, ``sample_aug_ms``, ``env_step_ms``, ``methods`` (per method:
-    ``update_ms_median``, ``update_ms_p25``, ``update_ms_p75``, ``update_ms_min``,
-    ``update_ms_max``, ``ratio_to_pixel_sac``).
+    ``compile``, ``sample_aug_ms``, ``env_step_ms``, ``methods`` (per timed update, labelled as
+    in ``variants``: ``update_ms_median``, ``update_ms_p25``, ``update_ms_p75``, ``update_ms_min``,
+    ``update_ms_max``, ``ratio_to_pixel_sac``, ``ratio_to_authors_passes`` (None without the
+    reference row), ``encoder_passes``).
 
     Raises:
         UsageError: an unknown task or method, a batch or repeat count below 1.
@@ -144,40 +152,78 @@ def run_bench(cfg: BenchConfig, progress: Callable[[str], None] | None = None) -
         sample_aug()
     sample_ms = _stats([_timed(sample_aug, device) for _ in range(cfg.repeats)])
 
-    agents: dict[str, Agent] = {}
-    batches: dict[str, Batch] = {}
-    for m in methods:
-        spec = METHODS[m]
-        tcfg = make_config("paper", task=task.name, method=m, amp=cfg.amp, compile=cfg.compile,
-                           **cfg.overrides)
+    updates: dict[str, Callable[[], Any]] = {}
+    passes: dict[str, tuple[int, int, int]] = {}
+    for label, method, overrides in variants(methods, cfg.encoder_updates, cfg.reference):
+        spec = METHODS[method]
+        tcfg = make_config("paper", task=task.name, method=method, amp=cfg.amp, compile=cfg.compile,
+                           **{**cfg.overrides, **overrides})
         if spec.pixels:
-            agents[m] = Agent(tcfg, obs_shape, action_dim, device)
-            batches[m] = pixel_replay.sample(cfg.batch)
+            agent, batch = Agent(tcfg, obs_shape, action_dim, device), pixel_replay.sample(cfg.batch)
         else:
-            agents[m] = Agent(tcfg, state_shape, action_dim, device)
-            batches[m] = _filled_replay(state_shape, np.float32, action_dim, 1, device, cfg.batch,
-                                        1000 // task.action_repeat).sample(cfg.batch)
+            agent = Agent(tcfg, state_shape, action_dim, device)
+            batch = _filled_replay(state_shape, np.float32, action_dim, 1, device, cfg.batch,
+                                   1000 // task.action_repeat).sample(cfg.batch)
+        step = AuthorsPassesUpdate(agent) if label == REFERENCE else agent.update
+        updates[label] = functools.partial(step, batch)
+        passes[label] = AUTHORS_PASSES if label == REFERENCE else encoder_passes(agent)
+    labels = list(updates)
     say(f"warm-up ({cfg.warmup} updates per method)")
-    for m in methods:
+    for label in labels:
         for _ in range(cfg.warmup):
-            agents[m].update(batches[m])
-    times: dict[str, list[float]] = {m: [] for m in methods}
+            updates[label]()
+    times: dict[str, list[float]] = {label: [] for label in labels}
     for r in range(cfg.repeats):
         say(f"updates: round {r + 1}/{cfg.repeats}")
-        for m in methods:
-            times[m].append(_timed(lambda: agents[m].update(batches[m]), device))
+        for label in labels:
+            times[label].append(_timed(updates[label], device))
 
-    per_method = {m: _stats(times[m]) for m in methods}
+    per_method = {label: _stats(times[label]) for label in labels}
     base = per_method[BASELINE]["median"]
+    ref = per_method[REFERENCE]["median"] if REFERENCE in per_method else None
     return {
         "task": task.name, "batch": cfg.batch, "device": str(device), "device_name": device_name(device),
         "torch": str(torch.__version__), "threads": torch.get_num_threads(),
         "amp": cfg.amp, "compile": cfg.compile, "repeats": cfg.repeats,
         "sample_aug_ms": _prefixed(sample_ms, "ms"),
         "env_step_ms": {**_prefixed(env_ms, "ms"), "action_repeat": env_ms["action_repeat"]},
-        "methods": {m: {**_prefixed(s, "update_ms"), "ratio_to_pixel_sac": s["median"] / base}
+        "methods": {m: {**_prefixed(s, "update_ms"), "ratio_to_pixel_sac": s["median"] / base,
+                        "ratio_to_authors_passes": s["median"] / ref if ref else None,
+                        "encoder_passes": dict(zip(("online_forward", "target_forward", "backward"),
+                                                   passes[m]))}
                     for m, s in per_method.items()},
     }
+
+
+def variants(methods: list[str], encoder_updates: list[str],
+             reference: bool) -> list[tuple[str, str, dict[str, Any]]]:
+    """(label, method, config overrides) of every update to time.
+
+    A method with an auxiliary loss appears once per encoder update: plain for ``separate``
+    (the default), ``name[joint]`` for ``joint``; the reference row needs ``cody`` in ``methods``.
+    """
+    for u in encoder_updates:
+        if u not in ENCODER_UPDATES:
+            raise UsageError(f"unknown encoder update '{u}'; choose from: {', '.join(ENCODER_UPDATES)}")
+    out = []
+    for m in methods:
+        if not METHODS[m].objectives:
+            out.append((m, m, {}))
+            continue
+        for u in encoder_updates:
+            out.append((m if u == "separate" else f"{m}[{u}]", m, {"encoder_update": u}))
+    if reference and "cody" in methods:
+        out.append((REFERENCE, "cody", {"encoder_update": "separate"}))
+    return out
+
+
+def encoder_passes(agent: Agent) -> tuple[int, int, int]:
+    """Batch-sized encoder passes one update of ``agent`` makes: (online forwards, target
+    forwards, backwards). The target pass over a second view and the next obs is one call on 2B."""
+    if not agent.spec.pixels:
+        return (0, 0, 0)
+    second = bool({"mvmi", "curl"}.intersection(agent.spec.objectives))
+    return (1, 1 + second, 1 + agent.separate)
 
 
 def _prefixed(stats: dict[str, float], prefix: str) -> dict[str, float]:
@@ -190,10 +236,14 @@ def format_table(result: dict[str, Any]) -> str:
     lines = [f"device {result['device']} ({result['device_name']}), torch {result['torch']}, "
              f"{result['threads']} threads, task {result['task']}, batch {result['batch']}, "
              f"amp {result['amp']}, compile {result['compile']}, {result['repeats']} repeats", "",
-             "| method | update ms (median) | p25-p75 | min-max | x pixel-sac |", "|---|---|---|---|---|"]
+             "| method | update ms (median) | p25-p75 | min-max | x pixel-sac | x authors' passes "
+             "| encoder passes (online fwd, target fwd, bwd) |", "|---|---|---|---|---|---|---|"]
     for m, s in result["methods"].items():
+        vs_ref = "" if s["ratio_to_authors_passes"] is None else f"{s['ratio_to_authors_passes']:.2f}"
+        p = s["encoder_passes"]
         lines.append(f"| {m} | {s['update_ms_median']:.1f} | {s['update_ms_p25']:.1f}-{s['update_ms_p75']:.1f} "
-                     f"| {s['update_ms_min']:.1f}-{s['update_ms_max']:.1f} | {s['ratio_to_pixel_sac']:.2f} |")
+                     f"| {s['update_ms_min']:.1f}-{s['update_ms_max']:.1f} | {s['ratio_to_pixel_sac']:.2f} "
+                     f"| {vs_ref} | {p['online_forward']}, {p['target_forward']}, {p['backward']} |")
     sa, env = result["sample_aug_ms"], result["env_step_ms"]
     lines += ["", f"replay sample + augmentation (obs and next_obs): {sa['ms_median']:.1f} ms median "
               f"({sa['ms_p25']:.1f}-{sa['ms_p75']:.1f})",

@@ -24,7 +24,7 @@ class TrainConfig:
 
     # run
     task: str = _f("cartpole-swingup", "Task name `domain-task` (see `cody_tools.envs.TASKS`).", "run")
-    method: str = _f("cody", "cody, non-tem, non-pred, non-mv, curl, pixel-sac, rad or state-sac.", "run")
+    method: str = _f("cody", "cody, non-tem, non-pred, non-mv, curl, pixel-sac (vanilla), rad (pixel-sac + random shifts) or state-sac.", "run")
     seed: int = _f(1, "Seed of networks, replay sampling and environments.", "run")
     steps: int = _f(500_000, "Training budget in environment steps (simulator frames).", "run")
     device: str = _f("auto", "auto (CUDA when available), cpu or cuda.", "run")

@@ -15,6 +15,7 @@ import numpy as np
 from .errors import UsageError
 from .analysis.plots import mean_band, new_figure, save_figure
 from .fileio import atomic_write_text
+from .methods import METHODS
 from .paper import paper_value
 
 
@@ -47,9 +48,21 @@ def _method_label(cfg: dict, path: Path) -> str:
     if cfg.get("encoder_init"):
         src = Path(cfg["encoder_init"]).parent.name
         return f"transfer[{'finetuned' if not cfg.get('freeze_encoder', True) else 'frozen'} {src}]"
+    method = _trained_as(cfg)
     if path.name == "baseline" and path.parent.name.startswith("seed"):
-        return f"{cfg['method']} (transfer baseline)"
-    return cfg["method"]
+        return f"{method} (transfer baseline)"
+    return method
+
+
+def _trained_as(cfg: dict) -> str:
+    """The method a run really trained: 0.1 configs (no ``encoder_update``) of ``pixel-sac``
+    augmented, which is ``rad``; auxiliary methods under the joint update are labelled so."""
+    method, legacy = cfg["method"], "encoder_update" not in cfg
+    if legacy and method == "pixel-sac":
+        return "rad"
+    if method in METHODS and METHODS[method].objectives and cfg.get("encoder_update", "joint") == "joint":
+        return f"{method}[joint]"
+    return method
 
 
 def _read_evals(path: Path) -> list[tuple[int, float]]:

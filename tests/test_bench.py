@@ -19,14 +19,44 @@ def test_bench_json_has_every_field():
                 "repeats", "sample_aug_ms", "env_step_ms", "methods"]:
         assert key in data, key
     assert data["device"] == "cpu" and data["batch"] == 4
-    assert set(data["methods"]) == {"cody", "state-sac", "pixel-sac"}
+    assert set(data["methods"]) == {"cody", "cody[joint]", "cody[authors' passes]", "state-sac", "pixel-sac"}
     for stats in data["methods"].values():
         for k in ["update_ms_median", "update_ms_p25", "update_ms_p75", "update_ms_min",
-                  "update_ms_max", "ratio_to_pixel_sac"]:
+                  "update_ms_max", "ratio_to_pixel_sac", "ratio_to_authors_passes"]:
             assert stats[k] > 0, k
     assert data["methods"]["pixel-sac"]["ratio_to_pixel_sac"] == 1.0
+    assert data["methods"]["cody[authors' passes]"]["ratio_to_authors_passes"] == 1.0
+    passes = {m: tuple(s["encoder_passes"].values()) for m, s in data["methods"].items()}
+    assert passes == {"cody": (1, 2, 2), "cody[joint]": (1, 2, 1), "cody[authors' passes]": (3, 3, 2),
+                      "pixel-sac": (1, 1, 1), "state-sac": (0, 0, 0)}
     assert data["env_step_ms"]["action_repeat"] == 8 and data["env_step_ms"]["ms_median"] > 0
     assert data["sample_aug_ms"]["ms_median"] > 0
+
+
+def test_authors_passes_reference_makes_the_passes_it_claims(monkeypatch):
+    import torch
+
+    from cody_tools.agent import Agent
+    from cody_tools.bench_reference import AUTHORS_PASSES, AuthorsPassesUpdate
+    from cody_tools.config import make_config
+    from cody_tools.replay import Batch
+    from helpers import TINY_NETS
+
+    agent = Agent(make_config("paper", method="cody", **TINY_NETS), (9, 84, 84), 2)
+    counts = {"online": 0, "target": 0, "backward": 0}
+    agent.encoder.register_forward_hook(lambda *a: counts.__setitem__("online", counts["online"] + 1))
+    agent.encoder_target.register_forward_hook(lambda *a: counts.__setitem__("target", counts["target"] + 1))
+    # a gradient reaching the first conv's weight is one backward through the whole encoder
+    first_weight = next(agent.encoder.parameters())
+    first_weight.register_hook(lambda g: counts.__setitem__("backward", counts["backward"] + 1))
+    g = torch.Generator().manual_seed(0)
+    obs = torch.randint(0, 256, (4, 9, 84, 84), dtype=torch.uint8, generator=g)
+    AuthorsPassesUpdate(agent)(Batch(obs, torch.zeros(4, 2), torch.zeros(4, 1), torch.ones(4, 1), obs))
+    assert tuple(counts.values()) == AUTHORS_PASSES
+    counts.update(online=0, target=0, backward=0)
+    agent.update(Batch(obs, torch.zeros(4, 2), torch.zeros(4, 1), torch.ones(4, 1), obs))
+    assert (counts["online"], counts["backward"]) == (1, 2)  # separate: one forward, two backwards
+    assert counts["target"] == 1  # one call on the second view and the next obs together
 
 
 def test_bench_rejects_unknown_method():

@@ -101,10 +101,11 @@ def test_sweep_rejects_bad_grids(tmp_path):
 
 
 def write_run(root: Path, task: str, method: str, seed: int, evals: list[tuple[int, float]],
-              wall: float = 50.0) -> None:
+              wall: float = 50.0, **config) -> None:
     run = root / f"{task}-{method}-seed{seed}"
     run.mkdir(parents=True)
-    (run / "config.json").write_text(json.dumps({"task": task, "method": method, "seed": seed}))
+    config = {"task": task, "method": method, "seed": seed, "encoder_update": "separate", **config}
+    (run / "config.json").write_text(json.dumps({k: v for k, v in config.items() if v is not None}))
     with (run / "eval.csv").open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(["step", "return_mean", "return_std", "episodes", "wall_time"])
@@ -145,6 +146,20 @@ def test_report_means_and_standard_errors(tmp_path):
     compute = res.compute_md.read_text()
     # seconds per 1000 env steps: wall / steps * 1000, averaged over the 3 cody seeds
     assert f"{np.mean([40.0 * s / 500_000 * 1000 for s in (1, 2, 3)]):.1f}" in compute
+
+
+def test_report_labels_what_old_runs_really_trained(tmp_path):
+    root = tmp_path / "runs"
+    evals = [(0, 10), (100_000, 500)]
+    # 0.1 configs have no encoder_update: their pixel-sac shifted its inputs (RAD), cody was joint
+    write_run(root, "cartpole-swingup", "pixel-sac", 1, evals, encoder_update=None)
+    write_run(root, "cartpole-swingup", "cody", 1, evals, encoder_update=None)
+    write_run(root, "cartpole-swingup", "curl", 1, evals, encoder_update="joint")
+    write_run(root, "cartpole-swingup", "rad", 2, evals)
+    write_run(root, "cartpole-swingup", "non-mv", 1, evals)
+    res = make_report(root, [100_000], tmp_path / "out")
+    labels = {r["method"]: int(r["n_seeds"]) for r in rows(res.table_csv)}
+    assert labels == {"rad": 2, "cody[joint]": 1, "curl[joint]": 1, "non-mv": 1}
 
 
 def test_report_errors_and_cli(tmp_path):
