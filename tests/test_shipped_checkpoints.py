@@ -16,7 +16,8 @@ from cody_tools.envs import make_env
 from cody_tools.evaluate import run_episode
 
 ROOT = Path(__file__).resolve().parent.parent / "checkpoints"
-SHIPPED = {"cartpole-balance-cody": "cody", "cartpole-balance-pixel-sac": "pixel-sac"}
+SHIPPED = {"cartpole-balance-cody": "cody", "cartpole-balance-pixel-sac": "pixel-sac",
+           "cartpole-balance-rad": "rad"}
 FILES = ("encoder.pt", "policy.pt", "config.json", "run_info.json", "eval.csv", "train.csv")
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -34,7 +35,7 @@ def test_shipped_folder_is_complete(name):
 
 def test_shipped_checkpoints_are_small():
     total = sum((ROOT / n / f).stat().st_size for n in SHIPPED for f in FILES)
-    assert total < 60 * 2**20, f"shipped checkpoints take {total / 2**20:.1f} MB, the limit is 60 MB"
+    assert total < 100 * 2**20, f"shipped checkpoints take {total / 2**20:.1f} MB, the limit is 100 MB"
 
 
 @pytest.mark.parametrize("name,method", SHIPPED.items())
@@ -52,10 +53,20 @@ def test_shipped_encoder_metadata(name, method):
     for key in ("num_filters", "hidden_dim", "latent_dim", "frame_stack", "image_size"):
         assert cfg[key] == getattr(paper, key), key
     assert int(_eval_rows(folder)[-1]["step"]) == enc.meta["env_step"]
-    # cody keeps its dynamics model (used by `cody markov`'s own-model error); pixel-sac has none
+    # cody keeps its dynamics model (used by `cody markov`'s own-model error); the others have none
     assert (load_dynamics(folder / "encoder.pt") is not None) == (method == "cody")
     z = enc.encode(np.zeros((2, 9, 84, 84), dtype=np.uint8))
     assert z.shape == (2, 50) and np.isfinite(z).all()
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_checkpoints_are_what_their_names_say():
+    cody = json.loads((ROOT / "cartpole-balance-cody" / "config.json").read_text())
+    assert (cody["encoder_update"], cody["encoder_lr"]) == ("separate", 1e-3)  # 0.2's defaults
+    pixel_sac = json.loads((ROOT / "cartpole-balance-pixel-sac" / "config.json").read_text())
+    assert "encoder_update" in pixel_sac, "a 0.1 pixel-sac run shifted its inputs: that is rad"
+    rad = json.loads((ROOT / "cartpole-balance-rad" / "config.json").read_text())
+    assert rad["method"] == "rad" and "relabelled" in rad  # 0.1's augmented pixel-sac, renamed
 
 
 @pytest.mark.parametrize("name", SHIPPED)
