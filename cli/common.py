@@ -9,10 +9,9 @@ from typing import Any, Callable, Optional
 
 import typer
 
-from cody_tools.envs import UnknownTaskError
 from cody_tools.errors import CheckpointError, NonFiniteLossError, UsageError
 
-USAGE_ERRORS = (UsageError, CheckpointError, UnknownTaskError)
+USAGE_ERRORS = (UsageError, CheckpointError)  # UnknownTaskError is a UsageError
 
 
 def fail(message: str, code: int = 2) -> None:

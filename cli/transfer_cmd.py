@@ -7,7 +7,7 @@ from typing import Optional
 
 import typer
 
-from cody_tools.transfer import TransferConfig, run_transfer
+from cody_tools.transfer import PAPER_PAIRS, TransferConfig, run_transfer
 
 from .common import handle_errors
 
@@ -31,7 +31,10 @@ def transfer_command(
     batch_size: Optional[int] = typer.Option(None, help="Batch size (default: the preset's or the task's)."),
     progress: bool = typer.Option(True, "--progress/--no-progress", help="Show progress bars."),
 ) -> None:
-    """Learn dst with the src encoder frozen, and a baseline (pixel-sac) from scratch with the same budget."""
+    """Learn dst with the src encoder frozen, and a baseline (pixel-sac) from scratch with the same budget.
+
+    The paper's pairs: PAIRS.
+    """
     overrides = {k: v for k, v in {"eval_every": eval_every, "batch_size": batch_size}.items() if v is not None}
     cfg = TransferConfig(src=src, dst=dst, ckpt=str(ckpt) if ckpt else None, method=method, seed=seed,
                          steps=steps, preset=preset, baseline=baseline, finetune=finetune,
@@ -41,6 +44,10 @@ def transfer_command(
     typer.echo(result.summary)
     typer.echo(f"curves: {result.plot}")
     typer.echo(f"runs:   {result.run_dir}")
+
+
+transfer_command.__doc__ = transfer_command.__doc__.replace(
+    "PAIRS", ", ".join(f"{a} -> {b}" for a, b in PAPER_PAIRS))
 
 
 def register(app: typer.Typer) -> None:

@@ -7,6 +7,7 @@ from typing import Optional
 
 import typer
 
+from cody_tools.analysis.coloring import COLORINGS
 from cody_tools.analysis.tsne import TsneConfig, run_tsne
 
 from .common import handle_errors
@@ -20,7 +21,7 @@ def tsne_command(
     grid: str = typer.Option("30x20", help="Grid as ROWSxCOLS; needs at least --points cells."),
     perplexity: float = typer.Option(30.0, help="t-SNE perplexity."),
     seed: int = typer.Option(0, help="Seed of rollouts and t-SNE."),
-    color: str = typer.Option("reward", help="Scatter colouring: reward, step, episode or qvel."),
+    color: str = typer.Option("reward", help="Scatter colouring: " + ", ".join(COLORINGS) + "."),
     out: Optional[Path] = typer.Option(None, help="Output folder (default: <run folder>/analysis)."),
     policy: Optional[str] = typer.Option(None, help="trained or random (default: trained when policy.pt exists)."),
     cell_px: int = typer.Option(48, help="Thumbnail size of each grid cell in pixels."),

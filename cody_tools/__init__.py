@@ -1,7 +1,6 @@
 """cody_tools: train pixel-based RL agents with CoDy and analyse what their encoders learned."""
 
-__version__ = "0.2.0"
-
+from .version import __version__
 from .checkpoints import LoadedEncoder, LoadedPolicy, load_encoder, load_policy
 from .config import PRESETS, TrainConfig, make_config
 from .errors import CheckpointError, NonFiniteLossError, UsageError

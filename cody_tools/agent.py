@@ -144,10 +144,8 @@ class Agent:
 
     def modules(self) -> dict[str, nn.Module]:
         """All modules, targets included."""
-        mods = self.online_modules()
-        if hasattr(self, "encoder_target"):
-            mods.update(encoder_target=self.encoder_target, critic_target=self.critic_target)
-        return mods
+        return {**self.online_modules(), "encoder_target": self.encoder_target,
+                "critic_target": self.critic_target}
 
     @property
     def alpha(self) -> torch.Tensor:

@@ -31,13 +31,16 @@ def atomic_save(obj: Any, path: str | os.PathLike) -> None:
 
 
 # reading
-def _load_failure_reason(exc: Exception) -> str:
-    """The informative line of a torch.load failure (e.g. the unsupported global it met)."""
+def _load_failure_message(path: Path, exc: Exception) -> str:
+    """One line for a torch.load failure: pickled objects refused (naming the global they
+    need), or a file that is not a checkpoint at all (random bytes, truncated, another format)."""
     lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
     for ln in lines:
-        if "Unsupported global" in ln or "WeightsUnpickler error" in ln:
-            return ln[:200]
-    return (lines[0] if lines else type(exc).__name__)[:200]
+        if "Unsupported global" in ln:
+            return (f"{path}: refused to load: the file holds pickled Python objects, which "
+                    f"cody_tools never unpickles ({ln[:160]})")
+    return (f"{path}: not a cody_tools checkpoint, or a damaged one (torch cannot read it as a "
+            f"tensor file: truncated, another format, or not a torch.save file)")
 
 
 def read_checkpoint(path: str | os.PathLike, expected_format: str) -> dict:
@@ -53,8 +56,7 @@ def read_checkpoint(path: str | os.PathLike, expected_format: str) -> dict:
     try:
         data = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as exc:  # the safe unpickler refuses anything but tensors and plain data
-        raise CheckpointError(f"{path}: refused to load: not a plain-tensor checkpoint "
-                              f"({_load_failure_reason(exc)})") from None
+        raise CheckpointError(_load_failure_message(path, exc)) from None
     if not isinstance(data, dict) or "format" not in data:
         raise CheckpointError(f"{path}: not a cody_tools checkpoint (no 'format' field)")
     if data["format"] != expected_format:

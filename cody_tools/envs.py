@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .errors import UsageError
+from .errors import UnknownTaskError
 
 __all__ = [
     "ALIASES",
@@ -72,10 +72,6 @@ TASKS: dict[str, TaskSpec] = {
 }
 
 ALIASES: dict[str, str] = {"ball-in-cup-catch": "ball_in_cup-catch"}
-
-
-class UnknownTaskError(UsageError):
-    """Raised by :func:`get_task` for a name that is neither a task nor an alias."""
 
 
 def get_task(name: str) -> TaskSpec:

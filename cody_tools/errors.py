@@ -7,6 +7,10 @@ class UsageError(ValueError):
     """Bad user input: an unknown name, an out-of-range value, a clash with an existing run."""
 
 
+class UnknownTaskError(UsageError):
+    """A task name that is neither a task nor an alias (``envs.get_task``)."""
+
+
 class CheckpointError(ValueError):
     """A file is missing, is not a cody checkpoint, is too new, or holds pickled objects."""
 

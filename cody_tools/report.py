@@ -16,7 +16,7 @@ from .errors import UsageError
 from .analysis.plots import mean_band, new_figure, save_figure
 from .fileio import atomic_write_text
 from .methods import METHODS
-from .paper import paper_value
+from .paper import PAPER_COMPUTE, paper_value
 
 
 @dataclass
@@ -184,11 +184,14 @@ def compute_markdown(runs: list[Run]) -> str:
     for r in runs:
         if r.seconds_per_1k is not None:
             groups[(r.task, r.method)].append(r)
-    lines = ["| task | method | s / 1000 env steps | runs | device |", "|---|---|---|---|---|"]
+    lines = ["| task | method | s / 1000 env steps | runs | device | paper (authors' code, RTX 2080, range over tasks) |",
+             "|---|---|---|---|---|---|"]
     for (task, method), group in sorted(groups.items()):
         secs = [r.seconds_per_1k for r in group]
         devices = ", ".join(sorted({r.device for r in group}))
-        lines.append(f"| {task} | {method} | {np.mean(secs):.1f} | {len(group)} | {devices} |")
+        paper = PAPER_COMPUTE.get(method.split("[")[0])
+        ref = f"{paper[0]}-{paper[1]}" if paper else ""
+        lines.append(f"| {task} | {method} | {np.mean(secs):.1f} | {len(group)} | {devices} | {ref} |")
     return "\n".join(lines)
 
 

@@ -17,6 +17,7 @@ from .config import make_config
 from .envs import get_task
 from .errors import UsageError
 from .fileio import atomic_write_text
+from . import runs
 from .methods import get_method
 
 STATES = ("pending", "running", "done", "skipped", "failed")
@@ -89,23 +90,8 @@ def plan(cfg: SweepConfig) -> tuple[Path, list[RunSpec]]:
         raise UsageError(f"--cpus-per-run must be > 0 and --gpus-per-run >= 0, got {cfg.cpus_per_run}, "
                          f"{cfg.gpus_per_run}")
     root = Path(cfg.root) if cfg.root else default_root(cfg)
-    specs = [RunSpec(t, m, s, str(root / f"{t}-{m}-seed{s}")) for t in tasks for m in cfg.methods for s in cfg.seeds]
+    specs = [RunSpec(t, m, s, str(runs.run_dir(t, m, s, root))) for t in tasks for m in cfg.methods for s in cfg.seeds]
     return root, specs
-
-
-def run_status(run_dir: Path, steps: int) -> tuple[str, int, float | None]:
-    """('done' | 'partial' | 'new', env step of the snapshot, last eval return) of a run folder."""
-    eval_csv = run_dir / "eval.csv"
-    last_step, last_eval = 0, None
-    if eval_csv.is_file():
-        lines = [ln for ln in eval_csv.read_text().splitlines()[1:] if ln.strip()]
-        if lines:
-            last_step, last_eval = int(float(lines[-1].split(",")[0])), float(lines[-1].split(",")[1])
-    if (run_dir / "encoder.pt").is_file() and last_step >= steps:
-        return "done", last_step, last_eval
-    if (run_dir / "snapshot.pt").is_file():
-        return "partial", last_step, last_eval
-    return "new", 0, None
 
 
 def train_one(cfg_dict: dict[str, Any], run_dir: str) -> dict[str, Any]:
@@ -136,13 +122,19 @@ def _write_sweep_json(root: Path, cfg: SweepConfig, specs: list[RunSpec]) -> Non
         {"grid": asdict(cfg), "runs": [asdict(s) for s in specs]}, indent=2, default=str) + "\n")
 
 
-def _refresh(spec: RunSpec, steps: int) -> None:
-    _, spec.step, spec.last_eval = run_status(Path(spec.run_dir), steps)
+def _refresh(spec: RunSpec, steps: int) -> runs.RunStatus:
+    st = runs.status(Path(spec.run_dir), steps)
+    spec.step, spec.last_eval = st.step, st.last_eval
+    return st
 
 
 def run_sweep(cfg: SweepConfig, on_update: Callable[[list[RunSpec]], None] | None = None,
-              poll_s: float = 2.0) -> tuple[Path, list[RunSpec]]:
+              poll_s: float = 2.0, task_fn: Callable[[dict, str], dict] = train_one) -> tuple[Path, list[RunSpec]]:
     """Run the grid on Ray (local, or the cluster at ``cfg.address``) and return each run's state.
+
+    A run whose worker process dies is reported failed with Ray's reason (it is not retried:
+    run the sweep again to resume it); the other runs go on. ``task_fn`` is the body of each
+    Ray task (``train_one``; tests pass their own).
 
     Raises:
         UsageError: bad grid options.
@@ -156,8 +148,7 @@ def run_sweep(cfg: SweepConfig, on_update: Callable[[list[RunSpec]], None] | Non
         tc = make_config(cfg.preset, task=spec.task, method=spec.method, seed=spec.seed, steps=cfg.steps,
                          progress=False, **cfg.overrides)
         configs[spec.run_dir] = tc
-        status, spec.step, spec.last_eval = run_status(Path(spec.run_dir), tc.steps)
-        if status == "done":
+        if _refresh(spec, tc.steps).state == "done":
             spec.state = "skipped"
     _write_sweep_json(root, cfg, specs)
     todo = [s for s in specs if s.state == "pending"]
@@ -167,7 +158,7 @@ def run_sweep(cfg: SweepConfig, on_update: Callable[[list[RunSpec]], None] | Non
                 ray.init(address=cfg.address, include_dashboard=False, log_to_driver=False)
             else:
                 ray.init(include_dashboard=False, log_to_driver=False)
-        remote = ray.remote(num_cpus=cfg.cpus_per_run, num_gpus=cfg.gpus_per_run)(train_one)
+        remote = ray.remote(num_cpus=cfg.cpus_per_run, num_gpus=cfg.gpus_per_run, max_retries=0)(task_fn)
         limit = cfg.max_concurrent or len(todo)
         waiting, running = list(todo), {}
         while waiting or running:
@@ -178,7 +169,7 @@ def run_sweep(cfg: SweepConfig, on_update: Callable[[list[RunSpec]], None] | Non
             done, _ = ray.wait(list(running), num_returns=1, timeout=poll_s)
             for ref in done:
                 spec = running.pop(ref)
-                out = ray.get(ref)
+                out = _result(ray, ref, spec)
                 spec.state, spec.error, spec.log = out["state"], out["error"], out["log"]
             for spec in specs:
                 if spec.state == "running" or spec in todo:
@@ -190,6 +181,17 @@ def run_sweep(cfg: SweepConfig, on_update: Callable[[list[RunSpec]], None] | Non
         on_update(specs)
     _write_sweep_json(root, cfg, specs)
     return root, specs
+
+
+def _result(ray, ref, spec: RunSpec) -> dict[str, Any]:
+    """What a finished task returned; a task whose worker died (OOM, segfault, os._exit) is a
+    failed run with the exit reason Ray gives, and the sweep goes on."""
+    try:
+        return ray.get(ref)
+    except Exception as exc:  # ray.exceptions.WorkerCrashedError, RayTaskError, ...
+        reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        return {"state": "failed", "error": f"worker died: {type(exc).__name__}: {reason[:300]}",
+                "log": str(Path(spec.run_dir) / "sweep.log")}
 
 
 def status_table(specs: list[RunSpec]):

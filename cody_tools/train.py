@@ -2,10 +2,6 @@
 
 from __future__ import annotations
 
-import csv
-import io
-import json
-import shutil
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -15,7 +11,7 @@ from typing import Any, Callable, Iterable
 import numpy as np
 import torch
 
-from . import __version__
+from .version import __version__
 from .agent import Agent
 from .checkpoints import (ENCODER_FORMAT, encoder_arch, load_snapshot, read_checkpoint, save_encoder,
                           save_policy, save_snapshot)
@@ -23,7 +19,8 @@ from .config import ENCODER_UPDATES, TrainConfig, config_from_dict, legacy_field
 from .device import device_name, resolve_device
 from .envs import DMCEnv, TaskSpec, get_task, make_env
 from .errors import NonFiniteLossError, UsageError
-from .fileio import atomic_write_text
+from . import runs
+from .runs import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, truncate_csv
 from .evaluate import evaluate
 from .methods import MethodSpec, get_method
 from .metrics import MetricAccumulator
@@ -33,9 +30,7 @@ from .seeding import derived_seeds, rng_state, seed_everything, set_rng_state
 
 # fields a resumed run may change; every other field must match the saved config
 RESUMABLE_FIELDS = ("steps", "device", "progress", "tensorboard")
-BASE_TRAIN_COLUMNS = ["step", "episode", "episode_return", "wall_time", "steps_per_s"]
 SAC_METRICS = ["losses/critic", "losses/actor", "losses/alpha", "train/alpha", "train/entropy", "train/q_mean"]
-EVAL_COLUMNS = ["step", "return_mean", "return_std", "episodes", "wall_time"]
 
 
 @dataclass
@@ -47,11 +42,6 @@ class TrainResult:
     eval_return: float | None
     encoder_path: Path
     policy_path: Path
-
-
-def default_run_dir(cfg: TrainConfig) -> Path:
-    """``checkpoints/<task>-<method>-seed<N>``."""
-    return Path("checkpoints") / f"{get_task(cfg.task).name}-{cfg.method}-seed{cfg.seed}"
 
 
 def resolve_task_settings(cfg: TrainConfig) -> tuple[TaskSpec, MethodSpec, TrainConfig]:
@@ -79,59 +69,6 @@ def resolve_task_settings(cfg: TrainConfig) -> tuple[TaskSpec, MethodSpec, Train
     return task, method, cfg
 
 
-class CsvLog:
-    """Append-only CSV with a fixed header, flushed per row."""
-
-    def __init__(self, path: Path, columns: list[str]) -> None:
-        self.path, self.columns = path, columns
-        new = not path.exists() or path.stat().st_size == 0
-        self._file = path.open("a", newline="")
-        self._writer = csv.DictWriter(self._file, fieldnames=columns, extrasaction="ignore")
-        if new:
-            self._writer.writeheader()
-            self._file.flush()
-
-    def write(self, row: dict) -> None:
-        self._writer.writerow({k: row.get(k, "") for k in self.columns})
-        self._file.flush()
-
-    def close(self) -> None:
-        self._file.close()
-
-
-def truncate_csv(path: Path, max_step: int) -> None:
-    """Drop rows logged after ``max_step`` (written after the snapshot a run resumes from)."""
-    if not path.exists():
-        return
-    with path.open(newline="") as f:
-        rows = list(csv.reader(f))
-    if not rows:
-        return
-    header, body = rows[0], rows[1:]
-    keep = [r for r in body if r and int(float(r[0])) <= max_step]
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\r\n")
-    writer.writerow(header)
-    writer.writerows(keep)
-    atomic_write_text(path, buf.getvalue())
-
-
-def prepare_run_dir(run_dir: Path, resume: bool, force: bool) -> None:
-    """Apply the run-folder rules: never overwrite without --force, resume needs a snapshot."""
-    if resume and force:
-        raise UsageError("--resume and --force exclude each other")
-    if resume:
-        if not (run_dir / "snapshot.pt").is_file():
-            raise UsageError(f"cannot resume: {run_dir / 'snapshot.pt'} does not exist")
-        return
-    if run_dir.exists() and any(run_dir.iterdir()):
-        if not force:
-            raise UsageError(f"run folder {run_dir} already exists; pass --resume to continue it "
-                             "or --force to replace it")
-        shutil.rmtree(run_dir)
-    run_dir.mkdir(parents=True, exist_ok=True)
-
-
 def check_resume_config(saved: TrainConfig, cfg: TrainConfig,
                         legacy: Iterable[str] = ()) -> TrainConfig:
     """The saved config, with the fields a resume may change taken from ``cfg``.
@@ -149,10 +86,7 @@ def check_resume_config(saved: TrainConfig, cfg: TrainConfig,
 
 def load_run_config(run_dir: Path) -> tuple[TrainConfig, dict[str, Any]]:
     """The config.json of an existing run folder, and the fields it predates (with their values)."""
-    path = Path(run_dir) / "config.json"
-    if not path.is_file():
-        raise UsageError(f"{path} does not exist")
-    data = json.loads(path.read_text())
+    data = runs.read_json(run_dir, runs.CONFIG)
     return config_from_dict(data), legacy_fields(data)
 
 
@@ -196,11 +130,11 @@ class Trainer:
     # files
     def _train_columns(self) -> list[str]:
         aux = ["losses/aux_total"] + [f"losses/{o}" for o in self.method.objectives] if self.method.objectives else []
-        return BASE_TRAIN_COLUMNS + SAC_METRICS + aux
+        return TRAIN_COLUMNS + SAC_METRICS + aux
 
     def _open_logs(self) -> None:
-        self.train_log = CsvLog(self.run_dir / "train.csv", self._train_columns())
-        self.eval_log = CsvLog(self.run_dir / "eval.csv", EVAL_COLUMNS)
+        self.train_log = CsvLog(self.run_dir / runs.TRAIN_CSV, self._train_columns())
+        self.eval_log = CsvLog(self.run_dir / runs.EVAL_CSV, EVAL_COLUMNS)
         self.tb = None
         if self.cfg.tensorboard:
             from torch.utils.tensorboard import SummaryWriter
@@ -229,9 +163,9 @@ class Trainer:
         if agent.aux is not None and agent.aux.dynamics is not None:
             extras = {"action_encoder": agent.aux.dynamics.action_encoder.state_dict(),
                       "transition": agent.aux.dynamics.transition.state_dict()}
-        save_encoder(self.run_dir / "encoder.pt", agent.encoder, meta, extras)
-        save_policy(self.run_dir / "policy.pt", agent.encoder, agent.actor, meta)
-        save_snapshot(self.run_dir / "snapshot.pt", {
+        save_encoder(self.run_dir / runs.ENCODER, agent.encoder, meta, extras)
+        save_policy(self.run_dir / runs.POLICY, agent.encoder, agent.actor, meta)
+        save_snapshot(self.run_dir / runs.SNAPSHOT, {
             "config": self.cfg.to_dict(), "env_step": self.env_step, "episode": self.episode,
             "next_eval": self.next_eval, "wall_time": self.wall_time(), "last_eval": self.last_eval,
             "last_eval_step": self.last_eval_step,
@@ -241,7 +175,7 @@ class Trainer:
         })
 
     def _restore(self) -> None:
-        snap = load_snapshot(self.run_dir / "snapshot.pt")
+        snap = load_snapshot(self.run_dir / runs.SNAPSHOT)
         self.agent.load_state_dict(snap["agent"])
         self.replay.load_state_dict(snap["replay"])
         set_rng_state(snap["rng"])
@@ -251,7 +185,7 @@ class Trainer:
         self.env_step, self.episode = int(snap["env_step"]), int(snap["episode"])
         self.next_eval, self.wall_offset = int(snap["next_eval"]), float(snap["wall_time"])
         self.last_eval, self.last_eval_step = snap["last_eval"], int(snap["last_eval_step"])
-        for name in ("train.csv", "eval.csv"):
+        for name in (runs.TRAIN_CSV, runs.EVAL_CSV):
             truncate_csv(self.run_dir / name, self.env_step)
 
     # loop
@@ -330,7 +264,7 @@ class Trainer:
                 self._evaluate()
             bar.update(self.env_step, self.last_eval)
         return TrainResult(self.run_dir, self.env_step, self.last_eval,
-                           self.run_dir / "encoder.pt", self.run_dir / "policy.pt")
+                           self.run_dir / runs.ENCODER, self.run_dir / runs.POLICY)
 
 
 def train(cfg: TrainConfig, run_dir: str | Path | None = None, *, resume: bool = False,
@@ -351,19 +285,19 @@ def train(cfg: TrainConfig, run_dir: str | Path | None = None, *, resume: bool =
         NonFiniteLossError: a loss became NaN or infinite.
     """
     _, _, resolved = resolve_task_settings(cfg)
-    run_dir = Path(run_dir) if run_dir is not None else default_run_dir(resolved)
-    prepare_run_dir(run_dir, resume, force)
+    run_dir = Path(run_dir) if run_dir is not None else runs.run_dir(resolved.task, resolved.method, resolved.seed)
+    runs.prepare(run_dir, resume, force)
     if resume:
         saved, legacy = load_run_config(run_dir)
         for name, value in legacy.items():
             print(f"note: {run_dir / 'config.json'} predates the field {name}; this run continues "
                   f"with {name}={value}, as it was trained", file=sys.stderr)
         resolved = check_resume_config(saved, resolved, legacy)
-    atomic_write_text(run_dir / "config.json", resolved.to_json() + "\n")
+    runs.write_json(run_dir, runs.CONFIG, resolved.to_dict())
     device = resolve_device(resolved.device)
-    atomic_write_text(run_dir / "run_info.json", json.dumps(
-        {"device": str(device), "device_name": device_name(device), "torch": str(torch.__version__),
-         "cody_tools": __version__, "threads": torch.get_num_threads()}, indent=2) + "\n")
+    runs.write_json(run_dir, runs.RUN_INFO, {
+        "device": str(device), "device_name": device_name(device), "torch": str(torch.__version__),
+        "cody_tools": __version__, "threads": torch.get_num_threads()})
     trainer = Trainer(resolved, run_dir, resume, callback)
     try:
         return trainer.run()

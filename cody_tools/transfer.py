@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import csv
-import json
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -12,7 +10,7 @@ from .config import make_config
 from .envs import get_task
 from .errors import UsageError
 from .analysis.plots import mean_band, new_figure, save_figure
-from .fileio import atomic_write_text
+from . import runs
 from .train import train
 
 # the paper's pairs (section "Generalization")
@@ -63,14 +61,6 @@ class TransferResult:
     summary: str
 
 
-def default_checkpoint(src: str, method: str, seed: int) -> Path:
-    """``checkpoints/<src>-<method>-seed<N>/encoder.pt`` (what ``cody train`` writes) when it
-    exists, else the shipped ``checkpoints/<src>-<method>/encoder.pt`` when that exists."""
-    trained = Path("checkpoints") / f"{src}-{method}-seed{seed}" / "encoder.pt"
-    shipped = Path("checkpoints") / f"{src}-{method}" / "encoder.pt"
-    return shipped if not trained.is_file() and shipped.is_file() else trained
-
-
 def check_pair(cfg: TransferConfig) -> tuple[str, str, Path, LoadedEncoder]:
     """Resolve task names and the checkpoint, and refuse pairs that cannot transfer.
 
@@ -83,9 +73,7 @@ def check_pair(cfg: TransferConfig) -> tuple[str, str, Path, LoadedEncoder]:
     if src.domain != dst.domain and not cfg.allow_cross_domain:
         raise UsageError(f"{src.name} -> {dst.name} crosses domains ({src.domain} vs {dst.domain}); "
                          "the frozen encoder has never seen that scene. Pass --allow-cross-domain to try anyway")
-    path = Path(cfg.ckpt) if cfg.ckpt else default_checkpoint(src.name, cfg.method, cfg.seed)
-    if path.is_dir():
-        path = path / "encoder.pt"
+    path = runs.encoder_file(cfg.ckpt) if cfg.ckpt else runs.trained_or_shipped_encoder(src.name, cfg.method, cfg.seed)
     if not path.is_file():
         raise UsageError(f"no encoder checkpoint at {path}; make it with: cody train --task {src.name} "
                          f"--method {cfg.method} --seed {cfg.seed}")
@@ -97,12 +85,6 @@ def check_pair(cfg: TransferConfig) -> tuple[str, str, Path, LoadedEncoder]:
     return src.name, dst.name, path, enc
 
 
-def _read_eval(path: Path) -> list[dict]:
-    with path.open(newline="") as f:
-        return [{"step": int(r["step"]), "return_mean": float(r["return_mean"]),
-                 "return_std": float(r["return_std"])} for r in csv.DictReader(f)]
-
-
 def run_transfer(cfg: TransferConfig) -> TransferResult:
     """Train SAC heads on ``dst`` over the frozen ``src`` encoder, and (by default) pixel-sac from scratch.
 
@@ -112,8 +94,7 @@ def run_transfer(cfg: TransferConfig) -> TransferResult:
     """
     src, dst, ckpt, enc = check_pair(cfg)
     baseline = check_baseline(cfg.baseline)
-    run_dir = Path(cfg.run_dir) if cfg.run_dir else \
-        Path("checkpoints") / f"transfer-{src}-to-{dst}-{cfg.method}-seed{cfg.seed}"
+    run_dir = Path(cfg.run_dir) if cfg.run_dir else runs.transfer_dir(src, dst, cfg.method, cfg.seed)
     enc_meta = enc.meta["config"]
     # same networks as the source run, so its encoder fits; pixel-sac heads on dst
     nets = {k: enc_meta[k] for k in ("latent_dim", "num_filters", "frame_stack", "image_size")}
@@ -123,20 +104,23 @@ def run_transfer(cfg: TransferConfig) -> TransferResult:
     seed_dir = run_dir / f"seed{cfg.seed}"
     if seed_dir.exists() and not (cfg.resume or cfg.force):
         raise UsageError(f"run folder {seed_dir} already exists; pass --resume to continue it or --force to replace it")
-    atomic_write_text(run_dir / "config.json", json.dumps(
-        {"transfer": asdict(cfg), "checkpoint": str(ckpt), "source_method": enc.meta["method"]},
-        indent=2, default=str) + "\n")
-    train(frozen, seed_dir / "transfer", resume=cfg.resume and (seed_dir / "transfer" / "snapshot.pt").exists(),
-          force=cfg.force)
+    run_dir.mkdir(parents=True, exist_ok=True)
+    runs.write_json(run_dir, runs.CONFIG, {"transfer": asdict(cfg), "checkpoint": str(ckpt),
+                                           "source_method": enc.meta["method"]})
+    _train_arm(frozen, seed_dir / "transfer", cfg)
     baseline_eval = None
     if baseline:
-        train(replace(base, method=baseline), seed_dir / "baseline", resume=cfg.resume and (seed_dir / "baseline" / "snapshot.pt").exists(),
-              force=cfg.force)
-        baseline_eval = _read_eval(seed_dir / "baseline" / "eval.csv")
-    transfer_eval = _read_eval(seed_dir / "transfer" / "eval.csv")
+        _train_arm(replace(base, method=baseline), seed_dir / "baseline", cfg)
+        baseline_eval = runs.read_eval(seed_dir / "baseline")
+    transfer_eval = runs.read_eval(seed_dir / "transfer")
     plot = transfer_png(run_dir, f"{src} -> {dst} ({cfg.method} encoder, {'finetuned' if cfg.finetune else 'frozen'})")
     return TransferResult(run_dir, transfer_eval, baseline_eval, plot,
                           summary_table(transfer_eval, baseline_eval, baseline or "pixel-sac"))
+
+
+def _train_arm(train_cfg, folder: Path, cfg: TransferConfig) -> None:
+    """Train one arm; ``--resume`` continues it where it has a snapshot, else starts it."""
+    train(train_cfg, folder, resume=cfg.resume and (folder / runs.SNAPSHOT).is_file(), force=cfg.force)
 
 
 def summary_table(transfer_eval: list[dict], baseline_eval: list[dict] | None,
@@ -156,15 +140,15 @@ def summary_table(transfer_eval: list[dict], baseline_eval: list[dict] | None,
 def seed_curves(run_dir: Path, agent: str) -> dict[int, list[dict]]:
     """Eval tables of every ``seed<N>/<agent>/eval.csv`` under ``run_dir``."""
     out = {}
-    for path in sorted(Path(run_dir).glob(f"seed*/{agent}/eval.csv")):
-        out[int(path.parent.parent.name[4:])] = _read_eval(path)
+    for path in sorted(Path(run_dir).glob(f"seed*/{agent}/{runs.EVAL_CSV}")):
+        out[int(path.parent.parent.name[4:])] = runs.read_eval(path.parent)
     return out
 
 
 def baseline_method(run_dir: Path) -> str:
     """The method of the scratch baseline runs in ``run_dir`` (read off their config.json)."""
-    methods = sorted({json.loads(p.read_text()).get("method", "?")
-                      for p in Path(run_dir).glob("seed*/baseline/config.json")})
+    methods = sorted({runs.read_json(p.parent).get("method", "?")
+                      for p in Path(run_dir).glob(f"seed*/baseline/{runs.CONFIG}")})
     return "/".join(methods) or "pixel-sac"
 
 

@@ -153,10 +153,18 @@ def test_refuses_wrong_format(files):
     _refused(files["encoder"], cody_tools.load_policy)
 
 
-def test_refuses_text_file(tmp_path):
-    path = tmp_path / "notes.pt"
-    path.write_text("not a torch file\n")
-    _refused(path)
+@pytest.mark.parametrize("kind", ["text", "random", "truncated"])
+def test_refuses_damaged_or_foreign_files_in_its_own_words(tmp_path, files, kind):
+    path = tmp_path / f"{kind}.pt"
+    if kind == "text":
+        path.write_text("not a torch file\n")
+    elif kind == "random":
+        path.write_bytes(np.random.default_rng(0).integers(0, 256, 5000, dtype=np.uint8).tobytes())
+    else:
+        path.write_bytes(files["encoder"].read_bytes()[:4000])
+    msg = str(_refused(path))
+    assert "not a cody_tools checkpoint, or a damaged one" in msg
+    assert "Please file an issue" not in msg and "miniz" not in msg and "\n" not in msg
 
 
 def test_refuses_pickled_object_without_running_it(tmp_path):
@@ -164,7 +172,7 @@ def test_refuses_pickled_object_without_running_it(tmp_path):
     path = tmp_path / "evil.pt"
     torch.save({"format": ENCODER_FORMAT, "format_version": FORMAT_VERSION, "x": _Payload(marker)}, path)
     assert not marker.exists()
-    _refused(path)
+    assert "holds pickled Python objects" in str(_refused(path))
     _refused(path, cody_tools.load_policy)
     assert not marker.exists(), "the payload ran during loading"
 

@@ -89,6 +89,27 @@ def test_failed_run_is_reported_and_others_go_on(ray_local, tmp_path):
     assert states[2].state == "done"
 
 
+@pytest.mark.slow
+def test_a_dead_worker_fails_its_run_and_the_others_finish(ray_local, tmp_path):
+    from cody_tools.sweep import train_one
+
+    def crash_seed1(cfg_dict, run_dir):  # pickled by value into the worker
+        import os
+
+        if cfg_dict["seed"] == 1:
+            os._exit(3)  # the worker process dies: no exception, no return value
+        return train_one(cfg_dict, run_dir)
+
+    root = tmp_path / "sweep"
+    _, specs = run_sweep(sweep_cfg(root), task_fn=crash_seed1)
+    states = {s.seed: s for s in specs}
+    assert states[1].state == "failed" and "worker died" in states[1].error, states[1].error
+    assert states[1].log.endswith("sweep.log")
+    assert states[2].state == "done", states[2].error
+    saved = json.loads((root / "sweep.json").read_text())["runs"]
+    assert [r["state"] for r in saved] == ["failed", "done"]
+
+
 def test_sweep_rejects_bad_grids(tmp_path):
     with pytest.raises(UsageError, match="walker-wlak"):
         run_sweep(SweepConfig(tasks=["walker-wlak"], methods=["cody"], seeds=[1], root=str(tmp_path)))
@@ -146,6 +167,7 @@ def test_report_means_and_standard_errors(tmp_path):
     compute = res.compute_md.read_text()
     # seconds per 1000 env steps: wall / steps * 1000, averaged over the 3 cody seeds
     assert f"{np.mean([40.0 * s / 500_000 * 1000 for s in (1, 2, 3)]):.1f}" in compute
+    assert "| 14-56 |" in compute  # the paper's CoDy compute range beside the measured figure
 
 
 def test_report_labels_what_old_runs_really_trained(tmp_path):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import json
 from pathlib import Path
 
 import pytest
@@ -15,7 +16,8 @@ from cody_tools.train import Trainer
 from cody_cli.main import app
 from cody_tools.checkpoints import load_policy, load_snapshot
 from cody_tools.errors import UsageError
-from cody_tools.transfer import TransferConfig, check_pair, default_checkpoint, run_transfer
+from cody_tools.runs import trained_or_shipped_encoder as default_checkpoint
+from cody_tools.transfer import TransferConfig, baseline_method, check_pair, run_transfer
 from helpers import one_line_error
 
 TINY = dict(episode_length=80, init_steps=40, eval_every=80, eval_episodes=1, batch_size=8,
@@ -61,9 +63,18 @@ def test_frozen_encoder_is_bit_identical_and_heads_learn(smoke_run, tmp_path, in
     policy = load_policy(run / "policy.pt")
     assert differs(initial_weights[0]["actor"], policy.actor.state_dict())
     assert differs(initial_weights[0]["critic"], snap["critic"])
-    # the baseline trained its own encoder from scratch
+    # the baseline trained its own encoder from scratch, as the paper's vanilla Pixel SAC
     base = torch.load(res.run_dir / "seed1" / "baseline" / "encoder.pt", weights_only=True)["encoder"]
     assert any(not torch.equal(source[k], base[k]) for k in source)
+    assert json.loads((res.run_dir / "seed1" / "baseline" / "config.json").read_text())["method"] == "pixel-sac"
+    assert "scratch pixel-sac" in res.summary
+
+
+def test_rad_baseline_is_named_in_table_and_legend(smoke_run, tmp_path):
+    res = transfer(smoke_run, tmp_path, baseline="rad")
+    assert json.loads((res.run_dir / "seed1" / "baseline" / "config.json").read_text())["method"] == "rad"
+    assert "scratch rad" in res.summary
+    assert baseline_method(res.run_dir) == "rad"
 
 
 def test_finetune_changes_the_encoder(smoke_run, tmp_path):
@@ -97,6 +108,8 @@ def test_bad_pairs_are_one_line_errors(smoke_run, state_run, tmp_path):
                                        "--ckpt", ck]), "cartpole-swingup", "not on --src cartpole-balance")
     one_line_error(runner.invoke(app, ["transfer", "--src", "cartpole-swingup", "--dst", "cartpole-balance",
                                        "--ckpt", str(state_run / "encoder.pt")]), "state-sac", "no pixel encoder")
+    one_line_error(runner.invoke(app, ["transfer", "--src", "cartpole-swingup", "--dst", "cartpole-balance",
+                                       "--ckpt", ck, "--baseline", "sac"]), "unknown baseline 'sac'", "pixel-sac, rad, none")
 
 
 def test_missing_default_checkpoint_prints_train_command(tmp_path, monkeypatch):

@@ -145,12 +145,12 @@ def test_colour_values_per_option():
     assert set(expected) == set(COLORINGS)
     for name, values in expected.items():
         st.set_coloring(name)
-        np.testing.assert_allclose(st.color_values(), np.asarray(values, float), rtol=1e-6)
+        np.testing.assert_allclose(st.point_values(), np.asarray(values, float), rtol=1e-6)
         colors = st.colors()
         assert colors.shape == (len(ro), 3) and colors.dtype == np.uint8
     # the legend names the colouring and its range; episodes get one swatch each
     st.set_coloring("reward")
-    html = legend_html(st.color_values(), "reward")
+    html = legend_html(st.point_values(), "reward")
     assert f"{ro.rewards.min():.3g}" in html and f"{ro.rewards.max():.3g}" in html and "gradient" in html
     assert legend_html(ro.episodes, "episode").count("background:rgb") == 3
     # episodes are coloured apart; a constant value gets one colour

@@ -108,7 +108,7 @@ def _run_episodes(enc: LoadedEncoder, act: Callable[[np.ndarray], np.ndarray] | 
                 action = (act(step.obs) if act is not None else
                           rng.uniform(env.action_low, env.action_high)).astype(np.float32)
                 obs.append(step.obs)
-                cols["frames"].append(step.obs[-3:])
+                cols["frames"].append(step.frame)
                 cols["qpos"].append(step.qpos)
                 cols["qvel"].append(step.qvel)
                 cols["steps"].append(step.step)
@@ -176,7 +176,7 @@ def stacked_observations(rollouts: Rollouts, frame_stack: int = 3, rows: np.ndar
 
 def encode_rollouts(rollouts: Rollouts, enc: LoadedEncoder, chunk: int = 512) -> np.ndarray:
     """Latents of every rollout step under another encoder (same observations, fair comparison)."""
-    k = enc.meta["obs_shape"][0] // 3
+    k = enc.meta["config"]["frame_stack"]
     out = [enc.encode(stacked_observations(rollouts, k, np.arange(i, min(i + chunk, len(rollouts)))))
            for i in range(0, len(rollouts), chunk)]
     return np.concatenate(out) if out else np.zeros((0, enc.meta["latent_dim"]), dtype=np.float32)

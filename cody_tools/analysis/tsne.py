@@ -11,13 +11,11 @@ import numpy as np
 
 from ..errors import UsageError
 from ..fileio import atomic_write_bytes
-from .coloring import LABELS
-from .coloring import color_values as step_values
+from .coloring import COLORINGS, LABELS, color_values
 from .grid import grid_snap
 from .plots import grid_image, save_png, scatter_png
 from .rollouts import Rollouts, checkpoint_path, collect
 
-COLORS = ("reward", "step", "episode", "qvel")
 
 
 @dataclass
@@ -72,17 +70,10 @@ def embed(latents: np.ndarray, perplexity: float, seed: int) -> np.ndarray:
                 learning_rate="auto").fit_transform(latents.astype(np.float64)).astype(np.float32)
 
 
-def color_values(rollouts: Rollouts, idx: np.ndarray, color: str) -> tuple[np.ndarray, str]:
-    """Values and label of the colouring at rows ``idx``: reward, step in episode, episode, or |qvel|."""
-    if color not in COLORS:
-        raise UsageError(f"unknown colour '{color}'; choose one of: {', '.join(COLORS)}")
-    return step_values(rollouts, color)[idx], LABELS[color]
-
-
 def _validate(cfg: TsneConfig) -> tuple[int, int]:
     rows, cols = parse_grid(cfg.grid)
-    if cfg.color not in COLORS:
-        raise UsageError(f"unknown colour '{cfg.color}'; choose one of: {', '.join(COLORS)}")
+    if cfg.color not in COLORINGS:
+        raise UsageError(f"unknown colour '{cfg.color}'; choose one of: {', '.join(COLORINGS)}")
     if cfg.points < 2:
         raise UsageError(f"points must be at least 2, got {cfg.points}")
     if cfg.points > rows * cols:
@@ -113,7 +104,7 @@ def run_tsne(cfg: TsneConfig) -> TsneResult:
     coords = embed(latents, cfg.perplexity, cfg.seed)
     cells = grid_snap(coords, rows, cols)
     out = Path(cfg.out) if cfg.out else path.parent / "analysis"
-    values, label = color_values(rollouts, idx, cfg.color)
+    values, label = color_values(rollouts, cfg.color)[idx], LABELS[cfg.color]
     grid_png = save_png(grid_image(rollouts.frames[idx], cells, rows, cols, cfg.cell_px), out / "tsne_grid.png")
     title = f"t-SNE of {len(idx)} latents ({path.parent.name}), colour: {label}"
     scatter = scatter_png(coords, values, label, title, out / "tsne_scatter.png")

@@ -84,7 +84,7 @@ class BrowseApp:
         self.color_menu = gui.add_dropdown("Colour by", list(COLORINGS), initial_value=s.coloring,
                                            hint=", ".join(f"{k}: {v}" for k, v in LABELS.items()))
         self.color_menu.on_update(lambda _: self._on_coloring())
-        self.legend = gui.add_html(legend_html(s.color_values(), s.coloring))
+        self.legend = gui.add_html(legend_html(s.point_values(), s.coloring))
         with gui.add_folder("Selected step"):
             self.info = gui.add_markdown(HINT)
             blank = np.zeros(s.rollouts.frames.shape[1:], np.uint8)
@@ -106,7 +106,7 @@ class BrowseApp:
         s = self.state
         self.cloud.points = s.points
         self.cloud.colors = s.colors()
-        self.legend.content = legend_html(s.color_values(), s.coloring)
+        self.legend.content = legend_html(s.point_values(), s.coloring)
 
     def refresh_selection(self) -> None:
         """Redraw the selection marker, neighbours, trajectory, frame panel and slider."""

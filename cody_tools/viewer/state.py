@@ -116,13 +116,13 @@ class ViewerState:
             raise UsageError(f"unknown colouring '{coloring}'; choose one of: {', '.join(COLORINGS)}")
         self.coloring = coloring
 
-    def color_values(self) -> np.ndarray:
+    def point_values(self) -> np.ndarray:
         """One value per step for the current colouring."""
         return color_values(self.rollouts, self.coloring)
 
     def colors(self) -> np.ndarray:
         """(T, 3) uint8 point colours for the current colouring."""
-        return to_rgb(self.color_values(), self.coloring in CATEGORICAL)
+        return to_rgb(self.point_values(), self.coloring in CATEGORICAL)
 
     # checkpoints
     def set_checkpoint(self, checkpoint: int | str) -> None:

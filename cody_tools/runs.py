@@ -1,0 +1,179 @@
+"""Run folders: their names, their files, and their status. The one place that knows them.
+
+A run folder (what ``cody train`` writes) holds ``config.json``, ``run_info.json``,
+``train.csv``, ``eval.csv``, ``encoder.pt``, ``policy.pt`` and ``snapshot.pt``. train, transfer,
+sweep, report and the analysis tools name, read and judge run folders through this module.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from .errors import UsageError
+from .fileio import atomic_write_text
+
+ROOT = Path("checkpoints")
+CONFIG, RUN_INFO, TRAIN_CSV, EVAL_CSV = "config.json", "run_info.json", "train.csv", "eval.csv"
+ENCODER, POLICY, SNAPSHOT = "encoder.pt", "policy.pt", "snapshot.pt"
+TRAIN_COLUMNS = ["step", "episode", "episode_return", "wall_time", "steps_per_s"]
+EVAL_COLUMNS = ["step", "return_mean", "return_std", "episodes", "wall_time"]
+
+
+# names ------------------------------------------------------------------------------------------
+def run_name(task: str, method: str, seed: int) -> str:
+    """``<task>-<method>-seed<N>``: the folder name of one training run."""
+    return f"{task}-{method}-seed{seed}"
+
+
+def run_dir(task: str, method: str, seed: int, root: str | os.PathLike = ROOT) -> Path:
+    """``<root>/<task>-<method>-seed<N>``, where ``cody train`` writes by default."""
+    return Path(root) / run_name(task, method, seed)
+
+
+def shipped_dir(task: str, method: str) -> Path:
+    """``checkpoints/<task>-<method>``: a run folder shipped with the repository."""
+    return ROOT / f"{task}-{method}"
+
+
+def transfer_dir(src: str, dst: str, method: str, seed: int) -> Path:
+    """``checkpoints/transfer-<src>-to-<dst>-<method>-seed<N>``, where ``cody transfer`` writes."""
+    return ROOT / f"transfer-{src}-to-{dst}-{method}-seed{seed}"
+
+
+def encoder_file(path: str | os.PathLike) -> Path:
+    """The ``encoder.pt`` of a run folder, or ``path`` itself when it is a file."""
+    path = Path(path)
+    return path / ENCODER if path.is_dir() else path
+
+
+def trained_or_shipped_encoder(task: str, method: str, seed: int) -> Path:
+    """``checkpoints/<task>-<method>-seed<N>/encoder.pt`` when it exists, else the shipped
+    ``checkpoints/<task>-<method>/encoder.pt`` when that exists, else the first (to name it)."""
+    trained = run_dir(task, method, seed) / ENCODER
+    shipped = shipped_dir(task, method) / ENCODER
+    return shipped if not trained.is_file() and shipped.is_file() else trained
+
+
+# the folder's life -------------------------------------------------------------------------------
+def prepare(folder: Path, resume: bool, force: bool) -> None:
+    """Apply the run-folder rules: never overwrite without ``force``; resuming needs a snapshot.
+
+    Raises:
+        UsageError: both flags, resume without a snapshot, or an existing folder without force.
+    """
+    if resume and force:
+        raise UsageError("--resume and --force exclude each other")
+    if resume:
+        if not (folder / SNAPSHOT).is_file():
+            raise UsageError(f"cannot resume: {folder / SNAPSHOT} does not exist")
+        return
+    if folder.exists() and any(folder.iterdir()):
+        if not force:
+            raise UsageError(f"run folder {folder} already exists; pass --resume to continue it "
+                             "or --force to replace it")
+        shutil.rmtree(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+
+
+@dataclass(frozen=True)
+class RunStatus:
+    """``state`` is new (nothing to resume), partial (a snapshot to resume) or done (an encoder
+    and an evaluation at or past the budget); ``step`` and ``last_eval`` from eval.csv."""
+
+    state: str
+    step: int
+    last_eval: float | None
+
+
+def status(folder: Path, steps: int) -> RunStatus:
+    """Where a run folder stands against a budget of ``steps`` environment steps."""
+    rows = read_eval(folder) if (folder / EVAL_CSV).is_file() else []
+    step, last = (rows[-1]["step"], rows[-1]["return_mean"]) if rows else (0, None)
+    if (folder / ENCODER).is_file() and step >= steps:
+        return RunStatus("done", step, last)
+    if (folder / SNAPSHOT).is_file():
+        return RunStatus("partial", step, last)
+    return RunStatus("new", 0, None)
+
+
+# files -------------------------------------------------------------------------------------------
+def write_json(folder: Path, name: str, data: dict[str, Any]) -> None:
+    """Write ``config.json`` or ``run_info.json`` atomically, keys sorted for diffs."""
+    atomic_write_text(folder / name, json.dumps(data, indent=2, sort_keys=True, default=str) + "\n")
+
+
+def read_json(folder: Path, name: str = CONFIG) -> dict[str, Any]:
+    """A run folder's ``config.json`` (or another JSON file of it).
+
+    Raises:
+        UsageError: the file does not exist.
+    """
+    path = Path(folder) / name
+    if not path.is_file():
+        raise UsageError(f"{path} does not exist")
+    return json.loads(path.read_text())
+
+
+def read_csv(path: Path) -> list[dict[str, str]]:
+    """Rows of a CSV log as dicts by column name ([] for a missing file)."""
+    if not path.is_file():
+        return []
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def read_eval(folder: Path) -> list[dict[str, float]]:
+    """eval.csv as ``{"step": int, "return_mean": float, "return_std": float}`` rows."""
+    return [{"step": int(float(r["step"])), "return_mean": float(r["return_mean"]),
+             "return_std": float(r["return_std"])} for r in read_csv(Path(folder) / EVAL_CSV)]
+
+
+def seconds_per_1k(folder: Path) -> float | None:
+    """Wall seconds per 1000 environment steps, from train.csv's last row (None without one)."""
+    rows = read_csv(Path(folder) / TRAIN_CSV)
+    if not rows or float(rows[-1]["step"]) <= 0:
+        return None
+    return float(rows[-1]["wall_time"]) / float(rows[-1]["step"]) * 1000.0
+
+
+class CsvLog:
+    """Append-only CSV with a fixed header, flushed per row."""
+
+    def __init__(self, path: Path, columns: list[str]) -> None:
+        self.path, self.columns = path, columns
+        new = not path.exists() or path.stat().st_size == 0
+        self._file = path.open("a", newline="")
+        self._writer = csv.DictWriter(self._file, fieldnames=columns, extrasaction="ignore")
+        if new:
+            self._writer.writeheader()
+            self._file.flush()
+
+    def write(self, row: dict) -> None:
+        self._writer.writerow({k: row.get(k, "") for k in self.columns})
+        self._file.flush()
+
+    def close(self) -> None:
+        self._file.close()
+
+
+def truncate_csv(path: Path, max_step: int) -> None:
+    """Drop rows whose ``step`` exceeds ``max_step`` (logged after the snapshot a run resumes from)."""
+    if not path.exists():
+        return
+    with path.open(newline="") as f:
+        reader = csv.DictReader(f)
+        header, rows = reader.fieldnames, list(reader)
+    if not header:
+        return
+    buf = io.StringIO()
+    writer = csv.DictWriter(buf, fieldnames=header, lineterminator="\r\n")
+    writer.writeheader()
+    writer.writerows(r for r in rows if int(float(r["step"])) <= max_step)
+    atomic_write_text(path, buf.getvalue())
