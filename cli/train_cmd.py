@@ -7,32 +7,41 @@ from typing import Any, Optional
 
 import typer
 
-from cody_tools.config import TrainConfig, make_config
+from cody_tools import runs
+from cody_tools.config import PRESETS, TrainConfig, make_config
+from cody_tools.envs import get_task
 from cody_tools.methods import METHODS
-from cody_tools.train import train
+from cody_tools.train import resume_config, train
 
 from .common import handle_errors, with_config_options
 
 _EXPLICIT = ("task", "method", "seed", "steps", "device")
+_DEFAULTS = {"task": "cartpole-swingup", "method": "cody", "seed": 1}
 
 
 @with_config_options(TrainConfig, skip=_EXPLICIT)
 @handle_errors
 def train_command(
-    task: str = typer.Option("cartpole-swingup", help="Task name, e.g. walker-walk."),
-    method: str = typer.Option("cody", help=", ".join(METHODS) + " (docs/training.md, Methods)."),
-    seed: int = typer.Option(1, help="Random seed."),
+    task: Optional[str] = typer.Option(None, help="Task name, e.g. walker-walk (default: cartpole-swingup; with --resume, the run's)."),
+    method: Optional[str] = typer.Option(None, help=", ".join(METHODS) + " (docs/training.md, Methods; default: cody)."),
+    seed: Optional[int] = typer.Option(None, help="Random seed (default: 1)."),
     steps: Optional[int] = typer.Option(None, help="Environment steps to train (default: the preset's)."),
-    preset: str = typer.Option("paper", help="paper (the paper's budget), cpu (about an hour on 2 CPU cores) or smoke (minutes on a CPU)."),
+    preset: str = typer.Option("paper", help=f"{', '.join(PRESETS)}: paper (the paper's budget), cpu (about an hour on 2 CPU cores) or smoke (minutes on a CPU); ignored with --resume."),
     run_dir: Optional[Path] = typer.Option(None, help="Run folder (default: checkpoints/<task>-<method>-seed<N>)."),
-    device: str = typer.Option("auto", help="auto, cpu or cuda."),
-    resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run from its snapshot."),
+    device: Optional[str] = typer.Option(None, help="auto, cpu or cuda (default: auto)."),
+    resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run from its snapshot, with the config it was started with (options given must agree, except --steps and --device)."),
     force: bool = typer.Option(False, "--force", help="Replace an existing run folder."),
     **overrides: Any,
 ) -> None:
     """Train an agent from pixels and write its run folder (encoder.pt, policy.pt, logs)."""
-    cfg = make_config(preset, task=task, method=method, seed=seed, steps=steps, device=device, **overrides)
-    result = train(cfg, run_dir, resume=resume, force=force)
+    given = {k: v for k, v in dict(task=task, method=method, seed=seed, steps=steps, device=device,
+                                   **overrides).items() if v is not None}
+    if resume:
+        folder = run_dir or runs.run_dir(get_task(task or _DEFAULTS["task"]).name,
+                                         method or _DEFAULTS["method"], seed or _DEFAULTS["seed"])
+        result = train(resume_config(folder, given), folder, resume=True, force=force)
+    else:
+        result = train(make_config(preset, **{**_DEFAULTS, **given}), run_dir, force=force)
     ret = "n/a" if result.eval_return is None else f"{result.eval_return:.1f}"
     typer.echo(f"done: {result.env_step} env steps, last eval return {ret}")
     typer.echo(f"encoder checkpoint: {result.encoder_path}")

@@ -15,6 +15,7 @@ from torch import nn
 
 from .augment import random_shift
 from .config import TrainConfig
+from .losses import get_objective
 from .methods import AuxiliaryModel, get_method
 from .networks import Actor, Critic, make_encoder, soft_update, weight_init
 from .replay import Batch
@@ -86,8 +87,8 @@ class Agent:
         self.critic = Critic(latent, self.action_dim, cfg.hidden_dim)
         self.aux = None
         if self.spec.objectives:
-            weights = {"mvmi": cfg.mvmi_weight, "tmi": cfg.tmi_weight, "pred": cfg.pred_weight,
-                       "curl": cfg.curl_weight}
+            weights = {o: getattr(cfg, get_objective(o).weight_field, get_objective(o).default_weight)
+                       for o in self.spec.objectives}
             self.aux = AuxiliaryModel(self.spec, weights, latent, self.action_dim, cfg.action_embed_dim,
                                       cfg.action_hidden_dim, cfg.transition_hidden_dim,
                                       cfg.dynamics_layernorm)
@@ -167,7 +168,7 @@ class Agent:
         if not self.spec.augment:
             return batch.obs, None, batch.next_obs
         pad = self.cfg.aug_pad
-        needs_second = bool({"mvmi", "curl"}.intersection(self.spec.objectives))
+        needs_second = self.spec.second_view
         s1 = random_shift(batch.obs, pad)
         s2 = random_shift(batch.obs, pad) if needs_second else None
         return s1, s2, random_shift(batch.next_obs, pad)
@@ -280,6 +281,10 @@ class Agent:
             self.aux.update_targets(self.cfg.transition_tau)
 
     # persistence
+    def checkpoint_extras(self) -> dict[str, dict[str, torch.Tensor]]:
+        """Weights encoder.pt keeps beside the encoder (CoDy's psi and g; empty otherwise)."""
+        return self.aux.extras() if self.aux is not None else {}
+
     def state_dict(self) -> dict:
         """Every module, optimiser and counter, as tensors and plain data."""
         return {

@@ -24,7 +24,7 @@ from .device import device_name, resolve_device
 from .envs import get_task, make_env
 from .errors import UsageError
 from .methods import METHODS, get_method
-from .replay import Batch, ReplayBuffer
+from .replay import ReplayBuffer
 
 BASELINE = "pixel-sac"
 REFERENCE = "cody[authors' passes]"

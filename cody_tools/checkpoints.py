@@ -43,8 +43,11 @@ def _load_failure_message(path: Path, exc: Exception) -> str:
             f"tensor file: truncated, another format, or not a torch.save file)")
 
 
-def read_checkpoint(path: str | os.PathLike, expected_format: str) -> dict:
+def read_checkpoint(path: str | os.PathLike, expected_format: str, mmap: bool = False) -> dict:
     """Load a cody checkpoint safely and check its format name and version.
+
+    With ``mmap`` the tensors map the file instead of being read into memory (snapshots: the
+    replay is copied from the file into the ring without a second copy in RAM).
 
     Raises:
         CheckpointError: missing file, not a cody checkpoint of ``expected_format``,
@@ -54,7 +57,7 @@ def read_checkpoint(path: str | os.PathLike, expected_format: str) -> dict:
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint file")
     try:
-        data = torch.load(path, map_location="cpu", weights_only=True)
+        data = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
     except Exception as exc:  # the safe unpickler refuses anything but tensors and plain data
         raise CheckpointError(_load_failure_message(path, exc)) from None
     if not isinstance(data, dict) or "format" not in data:
@@ -224,5 +227,5 @@ def save_snapshot(path: str | os.PathLike, state: dict[str, Any]) -> None:
 
 
 def load_snapshot(path: str | os.PathLike) -> dict[str, Any]:
-    """Read snapshot.pt safely."""
-    return read_checkpoint(path, SNAPSHOT_FORMAT)
+    """Read snapshot.pt safely, its tensors memory-mapped from the file."""
+    return read_checkpoint(path, SNAPSHOT_FORMAT, mmap=True)

@@ -10,10 +10,8 @@ import torch
 from torch import nn
 
 from .errors import UsageError
-from .losses import CurlInfoNCE, MultiViewInfoNCE, TemporalInfoNCE, prediction_loss
+from .losses import OBJECTIVES, AuxInputs, get_objective
 from .networks import ActionEncoder, TransitionModel, soft_update
-
-DYNAMICS_OBJECTIVES = frozenset({"mvmi", "tmi", "pred"})
 
 
 @dataclass(frozen=True)
@@ -30,7 +28,12 @@ class MethodSpec:
     @property
     def uses_dynamics(self) -> bool:
         """True when the method has an action encoder and transition model."""
-        return bool(DYNAMICS_OBJECTIVES.intersection(self.objectives))
+        return any(get_objective(o).dynamics for o in self.objectives)
+
+    @property
+    def second_view(self) -> bool:
+        """True when an objective needs the target latent of a second random shift."""
+        return any(get_objective(o).second_view for o in self.objectives)
 
 
 METHODS: dict[str, MethodSpec] = {m.name: m for m in [
@@ -70,46 +73,48 @@ class AuxiliaryModel(nn.Module):
     """Computes a method's weighted auxiliary losses from already-encoded latents.
 
     The caller encodes each batch once: ``z1`` (online encoder, first view), ``z2``
-    (target encoder, second view), ``z_next`` (target encoder, next observation).
+    (target encoder, second view), ``z_next`` (target encoder, next observation). The model
+    loops over the method's objectives (``cody_tools.losses.OBJECTIVES``); it owns psi, g, g'
+    when one of them needs the dynamics, and each objective's own parameters (``heads``).
     """
 
     def __init__(self, spec: MethodSpec, weights: dict[str, float], latent_dim: int,
                  action_dim: int, embed_dim: int, action_hidden: int, transition_hidden: int,
                  layernorm: bool) -> None:
         super().__init__()
-        self.objectives = spec.objectives
-        self.weights = {k: float(weights[k]) for k in spec.objectives}
+        # registry order, so parameters (and optimiser state) keep one order across versions
+        self.objectives = tuple(o for o in OBJECTIVES if o in spec.objectives)
+        self.weights = {k: float(weights[k]) for k in self.objectives}
         self.dynamics = (Dynamics(latent_dim, action_dim, embed_dim, action_hidden,
                                   transition_hidden, layernorm) if spec.uses_dynamics else None)
         self.heads = nn.ModuleDict()
-        if "tmi" in spec.objectives:
-            self.heads["tmi"] = TemporalInfoNCE(latent_dim, embed_dim)
-        if "mvmi" in spec.objectives:
-            self.heads["mvmi"] = MultiViewInfoNCE(latent_dim)
-        if "curl" in spec.objectives:
-            self.heads["curl"] = CurlInfoNCE(latent_dim)
+        for name in self.objectives:
+            head = OBJECTIVES[name].make_head(latent_dim, embed_dim)
+            if head is not None:
+                self.heads[name] = head
 
     def online_parameters(self) -> list[nn.Parameter]:
         """Every trainable parameter (targets excluded)."""
         return [p for p in self.parameters() if p.requires_grad]
 
-    def forward(self, z1: torch.Tensor, z2: torch.Tensor, z_next: torch.Tensor,
+    def inputs(self, z1: torch.Tensor, z2: torch.Tensor | None, z_next: torch.Tensor,
+               action: torch.Tensor) -> AuxInputs:
+        """The latents plus, when the dynamics exist, c = psi(a), g(z1, c) and g'(z2, c)."""
+        if self.dynamics is None:
+            return AuxInputs(z1, z2, z_next, action)
+        c = self.dynamics.action_encoder(action)
+        zhat2 = None
+        if z2 is not None:
+            with torch.no_grad():
+                zhat2 = self.dynamics.transition_target(z2, c)
+        return AuxInputs(z1, z2, z_next, action, c, self.dynamics.transition(z1, c), zhat2)
+
+    def forward(self, z1: torch.Tensor, z2: torch.Tensor | None, z_next: torch.Tensor,
                 action: torch.Tensor) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
         """Returns (weighted total, per-objective unweighted losses)."""
-        losses: dict[str, torch.Tensor] = {}
-        if self.dynamics is not None:
-            c = self.dynamics.action_encoder(action)
-            zhat1 = self.dynamics.transition(z1, c)
-            if "tmi" in self.objectives:
-                losses["tmi"] = self.heads["tmi"](z1, c, z_next)
-            if "mvmi" in self.objectives:
-                with torch.no_grad():
-                    zhat2 = self.dynamics.transition_target(z2, c)
-                losses["mvmi"] = self.heads["mvmi"](zhat1, zhat2)
-            if "pred" in self.objectives:
-                losses["pred"] = prediction_loss(zhat1, z_next)
-        if "curl" in self.objectives:
-            losses["curl"] = self.heads["curl"](z1, z2)
+        x = self.inputs(z1, z2, z_next, action)
+        losses = {name: OBJECTIVES[name].loss(self.heads[name] if name in self.heads else None, x)
+                  for name in self.objectives}
         total = sum(self.weights[k] * v for k, v in losses.items())
         return total, losses
 
@@ -117,3 +122,10 @@ class AuxiliaryModel(nn.Module):
         """EMA step of the target transition model."""
         if self.dynamics is not None:
             soft_update(self.dynamics.transition_target, self.dynamics.transition, tau)
+
+    def extras(self) -> dict[str, dict[str, torch.Tensor]]:
+        """What encoder.pt keeps of the model: psi and g (for `cody markov`'s own-model error)."""
+        if self.dynamics is None:
+            return {}
+        return {"action_encoder": self.dynamics.action_encoder.state_dict(),
+                "transition": self.dynamics.transition.state_dict()}

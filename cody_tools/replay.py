@@ -273,14 +273,30 @@ class ReplayBuffer:
 
     # ---- checkpointing ----------------------------------------------------
 
+    def _pieces(self) -> list[slice]:
+        """The filled slots, oldest first, as at most two contiguous slices of the ring."""
+        lo, n, r = self._lo(), self._n, self._r
+        if n - lo == 0:
+            return [slice(0, 0)]
+        a, b = lo % r, n % r or r
+        return [slice(a, b)] if a < b else [slice(a, r), slice(0, b)]
+
     def state_dict(self) -> dict[str, Any]:
         """The filled part of the buffer, oldest first, plus counters and RNG state.
 
+        No copy of the frames is made: each per-step array is a list of (at most two) tensors
+        that share memory with the ring's contiguous pieces, which ``torch.save`` writes out
+        directly. So a snapshot costs no extra memory of the buffer's size.
+
         Returns:
-            Tensors, ints, strings and the numpy Generator's state dict; loadable
+            Lists of tensors, ints, strings and the numpy Generator's state dict; loadable
             with ``torch.load(..., weights_only=True)``.
         """
-        slots = np.arange(self._lo(), self._n) % self._r
+        pieces = self._pieces()
+
+        def views(array: np.ndarray) -> list[torch.Tensor]:
+            return [torch.from_numpy(array[p]) for p in pieces]
+
         return {
             "capacity": self._capacity,
             "item_shape": list(self._item_shape),
@@ -289,13 +305,28 @@ class ReplayBuffer:
             "frame_stack": self._k,
             "n": self._n,
             "episode_step": self._episode_step,
-            "items": torch.from_numpy(self._items[slots]),
-            "step_in_episode": torch.from_numpy(self._step[slots]),
-            "action": torch.from_numpy(self._action[slots]),
-            "reward": torch.from_numpy(self._reward[slots]),
-            "discount": torch.from_numpy(self._discount[slots]),
+            "items": views(self._items),
+            "step_in_episode": views(self._step),
+            "action": views(self._action),
+            "reward": views(self._reward),
+            "discount": views(self._discount),
             "rng": self._rng.bit_generator.state,
         }
+
+    def _write_window(self, dest: np.ndarray, pieces: list[torch.Tensor], first: int, lo: int) -> None:
+        """Write saved items with absolute indices ``first, first + 1, ...`` into their slots,
+        skipping those before ``lo`` (a smaller ring keeps the newest); piece by piece, so no
+        concatenated copy is made."""
+        a = first
+        for piece in pieces:
+            arr = piece.numpy()
+            start, end = max(a, lo), a + len(arr)
+            while start < end:  # split where the ring wraps
+                slot = start % self._r
+                stop = min(end, start + self._r - slot)
+                dest[slot:slot + stop - start] = arr[start - a:stop - a]
+                start = stop
+            a = end
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Restore a :meth:`state_dict`.
@@ -319,17 +350,16 @@ class ReplayBuffer:
         if saved != mine:
             raise ValueError(f"incompatible replay state: saved {saved}, buffer {mine}")
         n = int(state["n"])
-        count = int(state["items"].shape[0])
+        fields = {"items": self._items, "step_in_episode": self._step, "action": self._action,
+                  "reward": self._reward, "discount": self._discount}
+        # each field: a list of pieces, oldest first (or one tensor, as 0.1 wrote it)
+        parts = {k: v if isinstance(v, (list, tuple)) else [v] for k, v in ((k, state[k]) for k in fields)}
+        count = sum(int(t.shape[0]) for t in parts["items"])
         lo = max(n - count, n - self._r, 0)
-        keep = slice(count - (n - lo), count)
-        slots = np.arange(lo, n) % self._r
-        self._items[slots] = state["items"][keep].numpy()
-        self._step[slots] = state["step_in_episode"][keep].numpy()
-        self._action[slots] = state["action"][keep].numpy()
-        self._reward[slots] = state["reward"][keep].numpy()
-        self._discount[slots] = state["discount"][keep].numpy()
+        for name, dest in fields.items():
+            self._write_window(dest, parts[name], n - count, lo)
         self._n = n
         self._first = lo
         self._episode_step = int(state["episode_step"])
-        self._starts = int(np.count_nonzero(self._step[slots] == 0))
+        self._starts = sum(int(np.count_nonzero(self._step[p] == 0)) for p in self._pieces())
         self._rng.bit_generator.state = state["rng"]

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import io
-import json
 import math
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -15,6 +14,7 @@ import numpy as np
 from .errors import UsageError
 from .analysis.plots import mean_band, new_figure, save_figure
 from .fileio import atomic_write_text
+from . import runs as run_files
 from .methods import METHODS
 from .paper import PAPER_COMPUTE, paper_value
 
@@ -65,36 +65,22 @@ def _trained_as(cfg: dict) -> str:
     return method
 
 
-def _read_evals(path: Path) -> list[tuple[int, float]]:
-    with path.open(newline="") as f:
-        return [(int(r["step"]), float(r["return_mean"])) for r in csv.DictReader(f)]
-
-
-def _compute(run: Path) -> float | None:
-    path = run / "train.csv"
-    if not path.is_file():
-        return None
-    with path.open(newline="") as f:
-        rows = list(csv.DictReader(f))
-    if not rows or float(rows[-1]["step"]) <= 0:
-        return None
-    return float(rows[-1]["wall_time"]) / float(rows[-1]["step"]) * 1000.0
-
-
 def find_runs(root: Path) -> list[Run]:
     """Every folder under ``root`` that holds config.json and eval.csv."""
     runs = []
-    for evals in sorted(Path(root).rglob("eval.csv")):
+    for evals in sorted(Path(root).rglob(run_files.EVAL_CSV)):
         folder = evals.parent
-        if not (folder / "config.json").is_file():
+        if not (folder / run_files.CONFIG).is_file():
             continue
-        cfg = json.loads((folder / "config.json").read_text())
+        cfg = run_files.read_json(folder)
         if "task" not in cfg or "method" not in cfg:
             continue
-        info = folder / "run_info.json"
-        device = json.loads(info.read_text()).get("device_name", "unknown") if info.is_file() else "unknown"
+        info = folder / run_files.RUN_INFO
+        device = run_files.read_json(folder, run_files.RUN_INFO).get("device_name", "unknown") \
+            if info.is_file() else "unknown"
+        rows = [(r["step"], r["return_mean"]) for r in run_files.read_eval(folder)]
         runs.append(Run(folder, cfg["task"], _method_label(cfg, folder), int(cfg.get("seed", 0)),
-                        _read_evals(evals), _compute(folder), device))
+                        rows, run_files.seconds_per_1k(folder), device))
     return runs
 
 

@@ -15,9 +15,9 @@ from .version import __version__
 from .agent import Agent
 from .checkpoints import (ENCODER_FORMAT, encoder_arch, load_snapshot, read_checkpoint, save_encoder,
                           save_policy, save_snapshot)
-from .config import ENCODER_UPDATES, TrainConfig, config_from_dict, legacy_fields
+from .config import ENCODER_UPDATES, FIELD_NAMES, TrainConfig, config_from_dict, legacy_fields
 from .device import device_name, resolve_device
-from .envs import DMCEnv, TaskSpec, get_task, make_env
+from .envs import TaskSpec, get_task, make_env
 from .errors import NonFiniteLossError, UsageError
 from . import runs
 from .runs import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, truncate_csv
@@ -82,6 +82,28 @@ def check_resume_config(saved: TrainConfig, cfg: TrainConfig,
             raise UsageError(f"cannot resume with {name}={getattr(cfg, name)!r}: the run was started "
                              f"with {name}={getattr(saved, name)!r}")
     return replace(saved, **{n: getattr(cfg, n) for n in RESUMABLE_FIELDS})
+
+
+def resume_config(run_dir: Path, explicit: dict[str, Any]) -> TrainConfig:
+    """The config to continue ``run_dir`` with: the saved one, with the options a user gave.
+
+    Options a resume may change (steps, device, progress, tensorboard) replace the saved ones;
+    any other given option must equal the saved value. Options not given keep the saved value,
+    so a run started under older defaults continues as it was started.
+
+    Raises:
+        UsageError: no config.json, an unknown field, or a given option that contradicts the run.
+    """
+    saved, _ = load_run_config(run_dir)
+    for name, value in explicit.items():
+        if name not in FIELD_NAMES:
+            raise UsageError(f"unknown config field '{name}'")
+        if name in ("task", "method"):
+            value = (get_task(value).name if name == "task" else get_method(value).name)
+        if name not in RESUMABLE_FIELDS and getattr(saved, name) != value:
+            raise UsageError(f"cannot resume with {name}={value!r}: the run was started with "
+                             f"{name}={getattr(saved, name)!r}")
+    return replace(saved, **{k: v for k, v in explicit.items() if k in RESUMABLE_FIELDS})
 
 
 def load_run_config(run_dir: Path) -> tuple[TrainConfig, dict[str, Any]]:
@@ -159,10 +181,7 @@ class Trainer:
     def save_checkpoints(self) -> None:
         """encoder.pt, policy.pt and snapshot.pt, each written atomically."""
         agent, meta = self.agent, self._meta()
-        extras = {}
-        if agent.aux is not None and agent.aux.dynamics is not None:
-            extras = {"action_encoder": agent.aux.dynamics.action_encoder.state_dict(),
-                      "transition": agent.aux.dynamics.transition.state_dict()}
+        extras = agent.checkpoint_extras()
         save_encoder(self.run_dir / runs.ENCODER, agent.encoder, meta, extras)
         save_policy(self.run_dir / runs.POLICY, agent.encoder, agent.actor, meta)
         save_snapshot(self.run_dir / runs.SNAPSHOT, {

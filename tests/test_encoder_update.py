@@ -227,6 +227,28 @@ def test_resuming_an_old_run_keeps_joint_and_says_so(tmp_path, capsys):
     assert json.loads((run / "config.json").read_text())["encoder_update"] == "joint"
 
 
+def test_cody_train_resume_continues_an_old_run_under_its_own_defaults(tmp_path):
+    from typer.testing import CliRunner
+
+    from cody_cli.main import app
+    from cody_tools.train import train
+
+    run = tmp_path / "old"
+    # as 0.1 trained: joint, rho_e 1e-5; its config.json has no encoder_update
+    train(tiny_config("cody", steps=160, encoder_update="joint", encoder_lr=1e-5), run)
+    saved = json.loads((run / "config.json").read_text())
+    del saved["encoder_update"]
+    (run / "config.json").write_text(json.dumps(saved))
+    result = CliRunner().invoke(app, ["train", "--run-dir", str(run), "--resume", "--steps", "320",
+                                      "--no-progress"])
+    assert result.exit_code == 0, result.output
+    assert "predates the field encoder_update" in result.output and "encoder_update=joint" in result.output
+    assert "done: 320 env steps" in result.output
+    assert json.loads((run / "config.json").read_text())["encoder_lr"] == 1e-5
+    clash = CliRunner().invoke(app, ["train", "--run-dir", str(run), "--resume", "--encoder-update", "separate"])
+    assert clash.exit_code == 2 and "cannot resume with encoder_update='separate'" in clash.output
+
+
 def test_unknown_encoder_update_is_a_usage_error():
     from cody_tools.errors import UsageError
     from cody_tools.train import resolve_task_settings

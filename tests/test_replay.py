@@ -150,7 +150,8 @@ def test_state_dict_roundtrip_gives_identical_samples():
     env.run(130)
     buf.sample(7)  # advance the RNG so its state matters
     state = _roundtrip(buf.state_dict())
-    assert state["items"].shape[0] == _ring(50)
+    assert sum(p.shape[0] for p in state["items"]) == _ring(50)
+    assert len(state["items"]) == 2  # 130 writes into a ring of about 50: the window wraps
 
     same = _make(50, seed=99)
     same.load_state_dict(state)
@@ -172,6 +173,40 @@ def test_state_dict_roundtrip_gives_identical_samples():
             else:
                 b.add(action, reward, 1.0, item)
     _assert_same(buf.sample(64), same.sample(64))
+
+
+def test_state_dict_shares_the_ring_memory_instead_of_copying_it():
+    buf = _make(50, seed=3)
+    FakeEnv(buf, seed=3).run(130)
+    ring = buf._items
+    lo, hi = ring.ctypes.data, ring.ctypes.data + ring.nbytes
+    pieces = buf.state_dict()["items"]
+    for piece in pieces:
+        assert lo <= piece.data_ptr() and piece.data_ptr() + piece.numel() <= hi, "a copy, not a view"
+    assert sum(p.untyped_storage().nbytes() for p in pieces) <= ring.nbytes
+
+
+def test_loads_the_single_tensor_layout_of_version_0_1():
+    buf = _make(50, seed=3)
+    FakeEnv(buf, seed=3).run(130)
+    state = _roundtrip(buf.state_dict())
+    fields = ("items", "step_in_episode", "action", "reward", "discount")
+    old = {k: torch.cat(v) if k in fields else v for k, v in state.items()}
+    again = _make(50, seed=7)
+    again.load_state_dict(old)
+    _assert_same(buf.sample(64), again.sample(64))
+
+
+@pytest.mark.parametrize("writes", [90, 260])
+def test_load_into_smaller_ring_keeps_newest_wrapped_or_not(writes):
+    buf = _make(100)
+    env = FakeEnv(buf, seed=4)
+    env.run(writes)
+    small = _make(20)
+    small.load_state_dict(_roundtrip(buf.state_dict()))
+    valid = env.valid_ids(_ring(20))
+    assert len(small) == len(valid)
+    assert set(_check_batch_exact(env, small.sample(3000))) == valid
 
 
 def test_load_into_smaller_ring_keeps_newest():

@@ -59,7 +59,6 @@ def test_shipped_encoder_metadata(name, method):
     assert z.shape == (2, 50) and np.isfinite(z).all()
 
 
-@pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_checkpoints_are_what_their_names_say():
     cody = json.loads((ROOT / "cartpole-balance-cody" / "config.json").read_text())
     assert (cody["encoder_update"], cody["encoder_lr"]) == ("separate", 1e-3)  # 0.2's defaults

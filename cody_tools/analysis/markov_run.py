@@ -13,10 +13,11 @@ import torch
 from ..checkpoints import LoadedEncoder, load_dynamics, load_encoder
 from ..errors import UsageError
 from ..fileio import atomic_write_text
+from ..runs import encoder_file
 from .markov import (MODELS, Interval, markov_gap_interval, own_model_error_interval,
                      prediction_error_interval, state_probe_intervals)
 from .plots import new_figure, save_figure
-from .rollouts import Rollouts, checkpoint_path, collect, encode_rollouts, require_pixels
+from .rollouts import Rollouts, collect, encode_rollouts, require_pixels
 
 METRIC_LABELS = {
     "prediction_error": "prediction error (0 best)",
@@ -105,7 +106,7 @@ def run_markov(cfg: MarkovConfig) -> MarkovResult:
         raise UsageError(f"history must be at least 1, got {cfg.history}")
     if cfg.episodes < 2:
         raise UsageError(f"episodes must be at least 2 (some are held out), got {cfg.episodes}")
-    paths = [checkpoint_path(c) for c in cfg.checkpoints]
+    paths = [encoder_file(c) for c in cfg.checkpoints]
     result = MarkovResult()
     for task, group in _group_by_task(paths).items():
         first = group[0][0]

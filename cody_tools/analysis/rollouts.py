@@ -16,6 +16,7 @@ from ..envs import make_env
 from ..errors import UsageError
 from ..fileio import atomic_write_bytes
 from ..progress import StepProgress
+from ..runs import POLICY, encoder_file
 
 POLICIES = ("trained", "random")
 CACHE_VERSION = 1
@@ -52,21 +53,15 @@ class Rollouts:
             return cls(**{f.name: data[f.name] for f in fields(cls)})
 
 
-def checkpoint_path(path: str | os.PathLike) -> Path:
-    """An encoder.pt path, given the file or its run folder."""
-    path = Path(path)
-    return path / "encoder.pt" if path.is_dir() else path
-
-
 def resolve_policy(encoder_path: Path, policy: str | None) -> str:
     """``trained`` when the run folder has policy.pt, else ``random``; check an explicit choice."""
-    has_policy = (encoder_path.parent / "policy.pt").is_file()
+    has_policy = (encoder_path.parent / POLICY).is_file()
     if policy is None:
         return "trained" if has_policy else "random"
     if policy not in POLICIES:
         raise UsageError(f"unknown policy '{policy}'; choose trained or random")
     if policy == "trained" and not has_policy:
-        raise UsageError(f"--policy trained needs {encoder_path.parent / 'policy.pt'}, which does not "
+        raise UsageError(f"--policy trained needs {encoder_path.parent / POLICY}, which does not "
                          "exist; use --policy random")
     return policy
 
@@ -89,7 +84,7 @@ def cache_path(encoder_path: Path, policy: str, episodes: int, seed: int) -> Pat
     """Where the rollouts of this checkpoint, policy, episode count and seed are cached."""
     key = _file_digest(encoder_path)
     if policy == "trained":
-        key += _file_digest(encoder_path.parent / "policy.pt")
+        key += _file_digest(encoder_path.parent / POLICY)
     digest = hashlib.sha256(f"{key}-{policy}-{episodes}-{seed}-v{CACHE_VERSION}".encode()).hexdigest()[:16]
     return encoder_path.parent / "analysis" / "cache" / f"rollouts-{policy}-{episodes}ep-seed{seed}-{digest}.npz"
 
@@ -144,7 +139,7 @@ def collect(checkpoint: str | os.PathLike, *, episodes: int = 5, policy: str | N
         CheckpointError: not a readable cody checkpoint.
         UsageError: a state-sac checkpoint, a bad policy choice, or episodes < 1.
     """
-    path = checkpoint_path(checkpoint)
+    path = encoder_file(checkpoint)
     if episodes < 1:
         raise UsageError(f"episodes must be at least 1, got {episodes}")
     enc = load_encoder(path)
@@ -155,7 +150,7 @@ def collect(checkpoint: str | os.PathLike, *, episodes: int = 5, policy: str | N
         return Rollouts.from_npz(cache)
     act = None
     if policy == "trained":
-        pol = load_policy(path.parent / "policy.pt")
+        pol = load_policy(path.parent / POLICY)
         act = lambda obs: pol.act(obs, deterministic=True)  # noqa: E731
     rollouts = _run_episodes(enc, act, episodes, seed, show_progress)
     if use_cache:

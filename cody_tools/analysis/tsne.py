@@ -11,10 +11,11 @@ import numpy as np
 
 from ..errors import UsageError
 from ..fileio import atomic_write_bytes
+from ..runs import encoder_file
 from .coloring import COLORINGS, LABELS, color_values
 from .grid import grid_snap
 from .plots import grid_image, save_png, scatter_png
-from .rollouts import Rollouts, checkpoint_path, collect
+from .rollouts import collect
 
 
 
@@ -94,7 +95,7 @@ def run_tsne(cfg: TsneConfig) -> TsneResult:
         UsageError: bad options, a state-sac checkpoint. CheckpointError: not a checkpoint.
     """
     rows, cols = _validate(cfg)
-    path = checkpoint_path(cfg.checkpoint)
+    path = encoder_file(cfg.checkpoint)
     rollouts = collect(path, episodes=cfg.episodes, policy=cfg.policy, seed=cfg.seed,
                        show_progress=cfg.show_progress)
     idx = sample_evenly(len(rollouts), cfg.points)

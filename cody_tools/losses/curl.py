@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import torch
 
+from .objective import Objective
 from .infonce import BilinearInfoNCE, bilinear_info_nce
 
 
@@ -17,3 +18,8 @@ class CurlInfoNCE(BilinearInfoNCE):
 
     def __init__(self, latent_dim: int) -> None:
         super().__init__(latent_dim, latent_dim)
+
+
+OBJECTIVE = Objective("curl", "curl_weight", second_view=True, dynamics=False,
+                      make_head=lambda latent, embed: CurlInfoNCE(latent),
+                      loss=lambda head, x: head(x.z1, x.z2))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import torch
 
+from .objective import Objective
 from .infonce import BilinearInfoNCE, bilinear_info_nce
 
 
@@ -23,3 +24,8 @@ class MultiViewInfoNCE(BilinearInfoNCE):
 
     def __init__(self, latent_dim: int) -> None:
         super().__init__(latent_dim, latent_dim)
+
+
+OBJECTIVE = Objective("mvmi", "mvmi_weight", second_view=True, dynamics=True,
+                      make_head=lambda latent, embed: MultiViewInfoNCE(latent),
+                      loss=lambda head, x: head(x.zhat1, x.zhat2))

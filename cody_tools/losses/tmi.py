@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import torch
 
+from .objective import Objective
 from .infonce import BilinearInfoNCE, bilinear_info_nce
 
 
@@ -27,3 +28,8 @@ class TemporalInfoNCE(BilinearInfoNCE):
 
     def forward(self, z: torch.Tensor, c: torch.Tensor, z_next: torch.Tensor) -> torch.Tensor:  # type: ignore[override]
         return tmi_loss(z, c, z_next, self.W)
+
+
+OBJECTIVE = Objective("tmi", "tmi_weight", second_view=False, dynamics=True,
+                      make_head=lambda latent, embed: TemporalInfoNCE(latent, embed),
+                      loss=lambda head, x: head(x.z1, x.c, x.z_next))

@@ -4,9 +4,10 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from ..analysis.rollouts import checkpoint_path, collect, encode_rollouts, require_pixels
+from ..analysis.rollouts import collect, encode_rollouts, require_pixels
 from ..checkpoints import LoadedEncoder, load_encoder
 from ..errors import UsageError
+from ..runs import encoder_file
 from .config import BrowseConfig
 from .projection import project
 from .state import CheckpointView, ViewerState
@@ -21,7 +22,7 @@ def load_checkpoints(paths: list[str]) -> list[tuple[Path, LoadedEncoder]]:
     """
     loaded = []
     for p in paths:
-        path = checkpoint_path(p)
+        path = encoder_file(p)
         enc = load_encoder(path)
         require_pixels(enc, path)
         loaded.append((path, enc))
