@@ -2,7 +2,9 @@
 
 Fills a ReplayBuffer of 100K pixel transitions (3x84x84 uint8 frames, about 2.1 GB), then
 reports the process's resident memory before the snapshot and the peak while saving it
-(VmHWM), and the same for loading it into a fresh buffer in a new process. Run it against
+(VmHWM: all resident pages, file-backed ones of a memory-mapped file included) and the peak of
+its anonymous memory (RssAnon, sampled every 2 ms: what cannot be dropped under pressure), and
+the same for loading it into a fresh buffer in a new process. Run it against
 another checkout with PYTHONPATH=<that checkout> to compare versions on one machine.
 """
 
@@ -13,6 +15,7 @@ import json
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from pathlib import Path
 
@@ -24,6 +27,25 @@ def _mem_mb(field: str) -> float:
         if line.startswith(field + ":"):
             return int(line.split()[1]) / 1024
     raise RuntimeError(field)
+
+
+class AnonPeak:
+    """Samples RssAnon in a thread while the ``with`` block runs; ``.mb`` is the peak."""
+
+    def __enter__(self) -> "AnonPeak":
+        self.mb, self._stop = _mem_mb("RssAnon"), threading.Event()
+        self._thread = threading.Thread(target=self._run, daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        while not self._stop.wait(0.002):
+            self.mb = max(self.mb, _mem_mb("RssAnon"))
+
+    def __exit__(self, *exc) -> None:
+        self._stop.set()
+        self._thread.join()
+        self.mb = max(self.mb, _mem_mb("RssAnon"))
 
 
 def _buffer(capacity: int):
@@ -42,10 +64,12 @@ def save(path: Path, capacity: int) -> dict:
         buf.add(np.zeros(1, np.float32), 0.0, 1.0, frames[i % 16])
         if (i + 1) % 1000 == 0:
             buf.start_episode(frames[(i + 1) % 16])
-    before = _mem_mb("VmRSS")
+    before, anon_before = _mem_mb("VmRSS"), _mem_mb("RssAnon")
     t0 = time.perf_counter()
-    save_snapshot(path, {"replay": buf.state_dict()})
+    with AnonPeak() as anon:
+        save_snapshot(path, {"replay": buf.state_dict()})
     return {"rss_before_mb": round(before), "peak_mb": round(_mem_mb("VmHWM")),
+            "anon_before_mb": round(anon_before), "anon_peak_mb": round(anon.mb),
             "seconds": round(time.perf_counter() - t0, 1), "file_mb": round(path.stat().st_size / 2**20)}
 
 
@@ -53,10 +77,12 @@ def load(path: Path, capacity: int) -> dict:
     from cody_tools.checkpoints import load_snapshot
 
     buf = _buffer(capacity)
-    before = _mem_mb("VmRSS")
+    before, anon_before = _mem_mb("VmRSS"), _mem_mb("RssAnon")
     t0 = time.perf_counter()
-    buf.load_state_dict(load_snapshot(path)["replay"])
+    with AnonPeak() as anon:
+        buf.load_state_dict(load_snapshot(path)["replay"])
     return {"rss_before_mb": round(before), "peak_mb": round(_mem_mb("VmHWM")),
+            "anon_before_mb": round(anon_before), "anon_peak_mb": round(anon.mb),
             "rss_after_mb": round(_mem_mb("VmRSS")), "seconds": round(time.perf_counter() - t0, 1),
             "transitions": len(buf)}
 
