@@ -5,11 +5,12 @@ from __future__ import annotations
 import dataclasses
 import functools
 import inspect
-from typing import Any, Callable, Optional
+from typing import Any, Callable, List, Optional
 
 import typer
 
 from cody_tools.errors import CheckpointError, NonFiniteLossError, UsageError
+from cody_tools.options import field_default
 
 USAGE_ERRORS = (UsageError, CheckpointError)  # UnknownTaskError is a UsageError
 
@@ -37,26 +38,87 @@ def handle_errors(func: Callable) -> Callable:
     return wrapper
 
 
-def with_config_options(config_cls: type, skip: tuple[str, ...]) -> Callable[[Callable], Callable]:
-    """Add one ``--field-name`` option per dataclass field (help from its metadata).
+_TYPES: dict[str, Any] = {"int": int, "float": float, "bool": bool, "str": str,
+                          "str | None": Optional[str], "int | None": Optional[int],
+                          "float | None": Optional[float], "list[str]": List[str]}
 
-    The decorated function receives the extra options in ``**overrides`` (None when not given).
+
+def _annotation(f: dataclasses.Field) -> Any:
+    name = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
+    if f.metadata.get("comma_list"):
+        return str
+    if name not in _TYPES:
+        raise TypeError(f"field {f.name}: type {name} has no command-line form")
+    return _TYPES[name]
+
+
+def _parameter(f: dataclasses.Field, default: Any, annotation: Any, help_text: str,
+               panel: str | None = None) -> inspect.Parameter:
+    """A typer parameter for one config field: an argument, an --option, or a --flag/--no-flag."""
+    if f.metadata.get("argument"):
+        info = typer.Argument(default, help=help_text, show_default=False)
+    else:
+        flag = "--" + (f.metadata.get("flag") or f.name).replace("_", "-")
+        decls = [f"{flag}/--no-{flag[2:]}"] if annotation in (bool, Optional[bool]) else [flag]
+        info = typer.Option(default, *decls, help=help_text, rich_help_panel=panel,
+                            show_default=default is not None)
+    return inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=info, annotation=annotation)
+
+
+def config_command(config_cls: type) -> Callable[[Callable], Callable]:
+    """Make ``body(cfg)`` a command whose parameters are ``config_cls``'s fields.
+
+    Each field's default and help come from its ``option(...)`` metadata, once; fields with
+    ``cli=False`` stay Python-only; ``comma_list`` fields take ``a,b,c``. The command builds the
+    config, calls its ``validate()`` when it has one, then ``body(cfg)``, with errors as one line.
+    Parameters of ``body`` after ``cfg`` (typer options: how to print, not what to compute) are
+    passed through.
     """
-    fields = [f for f in dataclasses.fields(config_cls) if f.name not in skip]
+    fields = [f for f in dataclasses.fields(config_cls) if f.metadata.get("cli", True)]
+
+    def decorate(body: Callable) -> Callable:
+        extras = list(inspect.signature(body).parameters.values())[1:]
+        params = []
+        for f in fields:
+            default = field_default(f)
+            shown = ",".join(default) if f.metadata.get("comma_list") and default is not ... else default
+            params.append(_parameter(f, shown, _annotation(f), f.metadata["help"]))
+
+        @functools.wraps(body)
+        def command(**kwargs: Any) -> Any:
+            passed = {p.name: kwargs.pop(p.name) for p in extras}
+            for f in fields:
+                if f.metadata.get("comma_list") and isinstance(kwargs.get(f.name), str):
+                    kwargs[f.name] = [x.strip() for x in kwargs[f.name].split(",") if x.strip()]
+            cfg = config_cls(**kwargs)
+            if hasattr(cfg, "validate"):
+                cfg.validate()
+            return body(cfg, **passed)
+
+        wrapped = handle_errors(command)
+        params += [p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for p in extras]
+        wrapped.__signature__ = inspect.Signature(params)
+        wrapped.__annotations__ = {p.name: p.annotation for p in params}
+        return wrapped
+
+    return decorate
+
+
+def with_config_options(config_cls: type, skip: tuple[str, ...]) -> Callable[[Callable], Callable]:
+    """Add one ``--field-name`` option per dataclass field (help from its metadata), not set
+    unless given: the decorated function receives them in ``**overrides`` (None when not given).
+    """
+    fields = [f for f in dataclasses.fields(config_cls) if f.name not in skip and f.metadata.get("cli", True)]
 
     def decorate(func: Callable) -> Callable:
         sig = inspect.signature(func)
         params = [p for p in sig.parameters.values() if p.kind != inspect.Parameter.VAR_KEYWORD]
         annotations = dict(func.__annotations__)
         for f in fields:
-            ftype = {"int": int, "float": float, "bool": bool, "str": str}[f.type if isinstance(f.type, str) else f.type.__name__]
-            flag = "--" + f.name.replace("_", "-")
-            decls = [f"{flag}/--no-{flag[2:]}"] if ftype is bool else [flag]
-            option = typer.Option(None, *decls, help=f"{f.metadata['help']} (default: {f.default})",
-                                  rich_help_panel=f"Config: {f.metadata['group']}", show_default=False)
-            params.append(inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=option,
-                                            annotation=Optional[ftype]))
-            annotations[f.name] = Optional[ftype]
+            annotation = Optional[_annotation(f)]
+            params.append(_parameter(f, None, annotation, f"{f.metadata['help']} (default: {field_default(f)})",
+                                     f"Config: {f.metadata['group']}"))
+            annotations[f.name] = annotation
         names = {f.name for f in fields}
 
         @functools.wraps(func)

@@ -39,7 +39,8 @@ def train_command(
     if resume:
         folder = run_dir or runs.run_dir(get_task(task or _DEFAULTS["task"]).name,
                                          method or _DEFAULTS["method"], seed or _DEFAULTS["seed"])
-        result = train(resume_config(folder, given), folder, resume=True, force=force)
+        runs.prepare(folder, resume=True, force=force)  # a snapshot to resume from, not both flags
+        result = train(resume_config(folder, given), folder, resume=True)
     else:
         result = train(make_config(preset, **{**_DEFAULTS, **given}), run_dir, force=force)
     ret = "n/a" if result.eval_return is None else f"{result.eval_return:.1f}"

@@ -10,7 +10,7 @@ from __future__ import annotations
 import functools
 import statistics
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
@@ -23,6 +23,7 @@ from .config import ENCODER_UPDATES, make_config
 from .device import device_name, resolve_device
 from .envs import get_task, make_env
 from .errors import UsageError
+from .options import option
 from .methods import METHODS, get_method
 from .replay import ReplayBuffer
 
@@ -32,22 +33,37 @@ REFERENCE = "cody[authors' passes]"
 
 @dataclass
 class BenchConfig:
-    """What ``run_bench`` measures."""
+    """What ``run_bench`` measures (and the options of `cody bench`)."""
 
-    task: str = "cartpole-swingup"
-    methods: list[str] = field(default_factory=lambda: ["cody", "curl", "pixel-sac", "rad"])
-    # each method with an auxiliary loss is timed under every listed encoder update
-    encoder_updates: list[str] = field(default_factory=lambda: ["separate", "joint"])
-    # also time the CoDy update with the authors' pass structure (bench_reference.py)
-    reference: bool = True
-    batch: int = 128
-    device: str = "auto"
-    repeats: int = 10
-    warmup: int = 2
-    env_steps: int = 50
-    amp: bool = False
-    compile: bool = False
-    overrides: dict[str, Any] = field(default_factory=dict)
+    task: str = option("cartpole-swingup", "Task whose action space and env are used.")
+    methods: list[str] = option(["cody", "curl", "pixel-sac", "rad"],
+                                "Comma-separated methods; pixel-sac is always added for the ratios.",
+                                comma_list=True)
+    encoder_updates: list[str] = option(list(ENCODER_UPDATES), "Encoder updates to time for methods with an "
+                                        "auxiliary loss (separate, joint); joint rows carry the suffix joint in brackets.",
+                                        comma_list=True)
+    reference: bool = option(True, "Also time CoDy with the authors' pass structure (3 online fwd, 3 target "
+                             "fwd, 2 bwd), for the x authors' passes column.")
+    batch: int = option(128, "Batch size of every update.")
+    device: str = option("auto", "auto, cpu or cuda.")
+    repeats: int = option(10, "Timed updates per method (after warm-up).")
+    warmup: int = option(2, "Untimed updates per method first.")
+    env_steps: int = option(50, "Timed environment steps.")
+    amp: bool = option(False, "bfloat16 autocast.")
+    compile: bool = option(False, "torch.compile the encoders (compiles first).")
+    overrides: dict[str, Any] = option({}, "TrainConfig fields for every agent.", cli=False)
+
+    def validate(self) -> None:
+        """Raise UsageError on the first bad option."""
+        for name in ("batch", "repeats", "env_steps"):
+            if getattr(self, name) < 1:
+                raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
+        get_task(self.task)
+        for m in self.methods:
+            get_method(m)
+        for u in self.encoder_updates:
+            if u not in ENCODER_UPDATES:
+                raise UsageError(f"unknown encoder update '{u}'; choose from: {', '.join(ENCODER_UPDATES)}")
 
 
 def _sync(device: torch.device) -> None:
@@ -123,9 +139,7 @@ def run_bench(cfg: BenchConfig, progress: Callable[[str], None] | None = None) -
     Raises:
         UsageError: an unknown task or method, a batch or repeat count below 1.
     """
-    for name in ("batch", "repeats", "env_steps"):
-        if getattr(cfg, name) < 1:
-            raise UsageError(f"{name} must be at least 1, got {getattr(cfg, name)}")
+    cfg.validate()
     task = get_task(cfg.task)
     methods = validate_methods(list(cfg.methods))
     device = resolve_device(cfg.device)
@@ -202,9 +216,6 @@ def variants(methods: list[str], encoder_updates: list[str],
     A method with an auxiliary loss appears once per encoder update: plain for ``separate``
     (the default), ``name[joint]`` for ``joint``; the reference row needs ``cody`` in ``methods``.
     """
-    for u in encoder_updates:
-        if u not in ENCODER_UPDATES:
-            raise UsageError(f"unknown encoder update '{u}'; choose from: {', '.join(ENCODER_UPDATES)}")
     out = []
     for m in methods:
         if not METHODS[m].objectives:

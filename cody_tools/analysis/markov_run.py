@@ -17,7 +17,8 @@ from ..runs import encoder_file
 from .markov import (MODELS, Interval, markov_gap_interval, own_model_error_interval,
                      prediction_error_interval, state_probe_intervals)
 from .plots import new_figure, save_figure
-from .rollouts import Rollouts, collect, encode_rollouts, require_pixels
+from ..options import option
+from .rollouts import POLICIES, Rollouts, collect, encode_rollouts, require_pixels
 
 METRIC_LABELS = {
     "prediction_error": "prediction error (0 best)",
@@ -35,14 +36,27 @@ Y_CLIP = 1.5  # the metrics live near [0, 1]; larger values are written on their
 class MarkovConfig:
     """Options of ``run_markov`` (and `cody markov`)."""
 
-    checkpoints: list[str]
-    episodes: int = 10
-    history: int = 2
-    model: str = "ridge"
-    policy: str | None = None
-    seed: int = 0
-    out: str | None = None
-    show_progress: bool = True
+    checkpoints: list[str] = option(..., "encoder.pt files (or run folders); one task or several.", argument=True)
+    episodes: int = option(10, "Episodes to roll out; 30% are held out for the metrics.")
+    history: int = option(2, "Past steps the history regressor of the Markov gap sees.")
+    model: str = option("ridge", f"Regressor: {', '.join(MODELS)} (ridge: penalty by leave-one-out).")
+    policy: str | None = option(None, f"{' or '.join(POLICIES)} (default: trained when the first checkpoint has policy.pt).")
+    seed: int = option(0, "Seed of rollouts, split and bootstrap.")
+    out: str | None = option(None, "Output folder (default: <first run folder>/analysis).")
+    show_progress: bool = option(True, "Show a progress bar while rolling out.", cli=False)
+
+    def validate(self) -> None:
+        """Raise UsageError on the first bad option."""
+        if not self.checkpoints:
+            raise UsageError("give at least one checkpoint")
+        if self.model not in MODELS:
+            raise UsageError(f"unknown model '{self.model}'; choose one of: {', '.join(MODELS)}")
+        if self.history < 1:
+            raise UsageError(f"history must be at least 1, got {self.history}")
+        if self.episodes < 2:
+            raise UsageError(f"episodes must be at least 2 (some are held out), got {self.episodes}")
+        if self.policy is not None and self.policy not in POLICIES:
+            raise UsageError(f"unknown policy '{self.policy}'; choose {' or '.join(POLICIES)}")
 
 
 @dataclass
@@ -98,14 +112,7 @@ def run_markov(cfg: MarkovConfig) -> MarkovResult:
     Raises:
         UsageError: bad options or a state-sac checkpoint. CheckpointError: unreadable files.
     """
-    if not cfg.checkpoints:
-        raise UsageError("give at least one checkpoint")
-    if cfg.model not in MODELS:
-        raise UsageError(f"unknown model '{cfg.model}'; choose one of: {', '.join(MODELS)}")
-    if cfg.history < 1:
-        raise UsageError(f"history must be at least 1, got {cfg.history}")
-    if cfg.episodes < 2:
-        raise UsageError(f"episodes must be at least 2 (some are held out), got {cfg.episodes}")
+    cfg.validate()
     paths = [encoder_file(c) for c in cfg.checkpoints]
     result = MarkovResult()
     for task, group in _group_by_task(paths).items():

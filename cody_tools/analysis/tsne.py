@@ -15,7 +15,8 @@ from ..runs import encoder_file
 from .coloring import COLORINGS, LABELS, color_values
 from .grid import grid_snap
 from .plots import grid_image, save_png, scatter_png
-from .rollouts import collect
+from ..options import option
+from .rollouts import POLICIES, collect
 
 
 
@@ -23,17 +24,32 @@ from .rollouts import collect
 class TsneConfig:
     """Options of ``run_tsne`` (and `cody tsne`)."""
 
-    checkpoint: str
-    episodes: int = 5
-    points: int = 600
-    grid: str = "30x20"
-    perplexity: float = 30.0
-    seed: int = 0
-    color: str = "reward"
-    out: str | None = None
-    policy: str | None = None
-    cell_px: int = 48
-    show_progress: bool = True
+    checkpoint: str = option(..., "encoder.pt, or the run folder holding it.", argument=True)
+    episodes: int = option(5, "Episodes to roll out (cached in the run folder).")
+    points: int = option(600, "Steps sampled evenly from the rollouts.")
+    grid: str = option("30x20", "Grid as ROWSxCOLS; needs at least --points cells.")
+    perplexity: float = option(30.0, "t-SNE perplexity.")
+    seed: int = option(0, "Seed of rollouts and t-SNE.")
+    color: str = option("reward", f"Scatter colouring: {', '.join(COLORINGS)}.")
+    out: str | None = option(None, "Output folder (default: <run folder>/analysis).")
+    policy: str | None = option(None, f"{' or '.join(POLICIES)} (default: trained when policy.pt exists).")
+    cell_px: int = option(48, "Thumbnail size of each grid cell in pixels.")
+    show_progress: bool = option(True, "Show a progress bar while rolling out.", cli=False)
+
+    def validate(self) -> tuple[int, int]:
+        """Raise UsageError on the first bad option; return the grid's (rows, cols)."""
+        rows, cols = parse_grid(self.grid)
+        if self.color not in COLORINGS:
+            raise UsageError(f"unknown colour '{self.color}'; choose one of: {', '.join(COLORINGS)}")
+        for name, low in (("episodes", 1), ("points", 2), ("cell_px", 4)):
+            if getattr(self, name) < low:
+                raise UsageError(f"{name} must be at least {low}, got {getattr(self, name)}")
+        if self.points > rows * cols:
+            raise UsageError(f"{self.points} points do not fit a {rows}x{cols} grid ({rows * cols} cells); "
+                             "use a larger --grid or fewer --points")
+        if self.policy is not None and self.policy not in POLICIES:
+            raise UsageError(f"unknown policy '{self.policy}'; choose {' or '.join(POLICIES)}")
+        return rows, cols
 
 
 @dataclass
@@ -71,20 +87,6 @@ def embed(latents: np.ndarray, perplexity: float, seed: int) -> np.ndarray:
                 learning_rate="auto").fit_transform(latents.astype(np.float64)).astype(np.float32)
 
 
-def _validate(cfg: TsneConfig) -> tuple[int, int]:
-    rows, cols = parse_grid(cfg.grid)
-    if cfg.color not in COLORINGS:
-        raise UsageError(f"unknown colour '{cfg.color}'; choose one of: {', '.join(COLORINGS)}")
-    if cfg.points < 2:
-        raise UsageError(f"points must be at least 2, got {cfg.points}")
-    if cfg.points > rows * cols:
-        raise UsageError(f"{cfg.points} points do not fit a {rows}x{cols} grid ({rows * cols} cells); "
-                         "use a larger --grid or fewer --points")
-    if cfg.cell_px < 4:
-        raise UsageError(f"cell_px must be at least 4, got {cfg.cell_px}")
-    return rows, cols
-
-
 def run_tsne(cfg: TsneConfig) -> TsneResult:
     """Collect (or reuse) rollouts, embed their latents with t-SNE, snap to the grid, write files.
 
@@ -94,7 +96,7 @@ def run_tsne(cfg: TsneConfig) -> TsneResult:
     Raises:
         UsageError: bad options, a state-sac checkpoint. CheckpointError: not a checkpoint.
     """
-    rows, cols = _validate(cfg)
+    rows, cols = cfg.validate()
     path = encoder_file(cfg.checkpoint)
     rollouts = collect(path, episodes=cfg.episodes, policy=cfg.policy, seed=cfg.seed,
                        show_progress=cfg.show_progress)

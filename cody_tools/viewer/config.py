@@ -2,41 +2,30 @@
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 from ..analysis.rollouts import POLICIES
 from ..errors import UsageError
+from ..options import option
 from ..analysis.coloring import COLORINGS
 from .projection import PROJECTIONS
 
 
 @dataclass
 class BrowseConfig:
-    """Options of the latent-space browser.
+    """Options of the latent-space browser (and `cody browse`)."""
 
-    Attributes:
-        checkpoints: encoder.pt files or run folders, all of one task; rollouts use the first.
-        host: address to bind (127.0.0.1: this machine only).
-        port: TCP port of the web page (0: any free port).
-        episodes: episodes to roll out (cached in the first run folder).
-        policy: ``trained``, ``random`` or None (trained when the first run folder has policy.pt).
-        projection: ``tsne`` or ``pca``.
-        seed: seed of the rollouts and of t-SNE.
-        neighbours: how many latent-space neighbours of a selected step to show.
-        coloring: initial point colouring.
-        show_progress: show a progress bar while rolling out.
-    """
-
-    checkpoints: list[str] = field(default_factory=list)
-    host: str = "127.0.0.1"
-    port: int = 8080
-    episodes: int = 5
-    policy: str | None = None
-    projection: str = "tsne"
-    seed: int = 0
-    neighbours: int = 8
-    coloring: str = "reward"
-    show_progress: bool = True
+    checkpoints: list[str] = option([], "encoder.pt files (or run folders) of one task; rollouts use the first.",
+                                    argument=True)
+    host: str = option("127.0.0.1", "Address to bind; 0.0.0.0 serves other machines too.")
+    port: int = option(8080, "Port of the web page (0: any free port).")
+    episodes: int = option(5, "Episodes to roll out (cached in the first run folder).")
+    policy: str | None = option(None, f"{' or '.join(POLICIES)} (default: trained when policy.pt exists).")
+    projection: str = option("tsne", f"3-D projection of the latents: {', '.join(PROJECTIONS)}.")
+    seed: int = option(0, "Seed of rollouts and t-SNE.")
+    neighbours: int = option(8, "Latent-space neighbours shown for a selected step.")
+    coloring: str = option("reward", f"Initial colouring: {', '.join(COLORINGS)}.", flag="color")
+    show_progress: bool = option(True, "Show a progress bar while rolling out.", cli=False)
 
     def validate(self) -> None:
         """Raise UsageError on the first bad option."""
