@@ -10,6 +10,7 @@ from typing import Any, Callable, List, Optional
 import typer
 
 from cody_tools.errors import CheckpointError, NonFiniteLossError, UsageError
+from cody_tools.config import TrainConfig
 from cody_tools.options import field_default
 
 USAGE_ERRORS = (UsageError, CheckpointError)  # UnknownTaskError is a UsageError
@@ -45,7 +46,7 @@ _TYPES: dict[str, Any] = {"int": int, "float": float, "bool": bool, "str": str,
 
 def _annotation(f: dataclasses.Field) -> Any:
     name = f.type if isinstance(f.type, str) else getattr(f.type, "__name__", str(f.type))
-    if f.metadata.get("comma_list"):
+    if f.metadata.get("comma_list") or f.metadata.get("parse"):
         return str
     if name not in _TYPES:
         raise TypeError(f"field {f.name}: type {name} has no command-line form")
@@ -65,32 +66,52 @@ def _parameter(f: dataclasses.Field, default: Any, annotation: Any, help_text: s
     return inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=info, annotation=annotation)
 
 
-def config_command(config_cls: type) -> Callable[[Callable], Callable]:
+def _shown(f: dataclasses.Field) -> Any:
+    """The default as the command line writes it (``a,b`` for lists given as text)."""
+    default = field_default(f)
+    if (f.metadata.get("comma_list") or f.metadata.get("parse")) and isinstance(default, list):
+        return ",".join(str(x) for x in default)
+    return default
+
+
+def _from_text(f: dataclasses.Field, value: Any) -> Any:
+    if not isinstance(value, str):
+        return value
+    if f.metadata.get("parse"):
+        return f.metadata["parse"](value)
+    if f.metadata.get("comma_list"):
+        return [x.strip() for x in value.split(",") if x.strip()]
+    return value
+
+
+def config_command(config_cls: type, train_options: tuple[str, ...] | None = None) -> Callable[[Callable], Callable]:
     """Make ``body(cfg)`` a command whose parameters are ``config_cls``'s fields.
 
     Each field's default and help come from its ``option(...)`` metadata, once; fields with
-    ``cli=False`` stay Python-only; ``comma_list`` fields take ``a,b,c``. The command builds the
-    config, calls its ``validate()`` when it has one, then ``body(cfg)``, with errors as one line.
-    Parameters of ``body`` after ``cfg`` (typer options: how to print, not what to compute) are
-    passed through.
+    ``cli=False`` stay Python-only; ``comma_list`` and ``parse`` fields take text. The command
+    builds the config, calls its ``validate()`` when it has one, then ``body(cfg)``, with errors
+    as one line. Parameters of ``body`` after ``cfg`` (how to print, not what to compute) are
+    passed through. With ``train_options`` (the TrainConfig fields to leave out), every other
+    TrainConfig field is an option too, collected into ``cfg.overrides`` when given.
     """
     fields = [f for f in dataclasses.fields(config_cls) if f.metadata.get("cli", True)]
+    train_fields = [] if train_options is None else [
+        f for f in dataclasses.fields(TrainConfig) if f.name not in train_options and f.metadata.get("cli", True)]
 
     def decorate(body: Callable) -> Callable:
         extras = list(inspect.signature(body).parameters.values())[1:]
-        params = []
-        for f in fields:
-            default = field_default(f)
-            shown = ",".join(default) if f.metadata.get("comma_list") and default is not ... else default
-            params.append(_parameter(f, shown, _annotation(f), f.metadata["help"]))
+        params = [_parameter(f, _shown(f), _annotation(f), f.metadata["help"]) for f in fields]
+        params += [_parameter(f, None, Optional[_annotation(f)], f"{f.metadata['help']} (default: {field_default(f)})",
+                              f"Training config: {f.metadata['group']}") for f in train_fields]
 
         @functools.wraps(body)
         def command(**kwargs: Any) -> Any:
             passed = {p.name: kwargs.pop(p.name) for p in extras}
-            for f in fields:
-                if f.metadata.get("comma_list") and isinstance(kwargs.get(f.name), str):
-                    kwargs[f.name] = [x.strip() for x in kwargs[f.name].split(",") if x.strip()]
-            cfg = config_cls(**kwargs)
+            given = {f.name: kwargs.pop(f.name) for f in train_fields}
+            values = {f.name: _from_text(f, kwargs[f.name]) for f in fields}
+            if train_fields:
+                values["overrides"] = {k: v for k, v in given.items() if v is not None}
+            cfg = config_cls(**values)
             if hasattr(cfg, "validate"):
                 cfg.validate()
             return body(cfg, **passed)

@@ -9,37 +9,24 @@ import typer
 
 from cody_tools.errors import UsageError
 from cody_tools.report import make_report
-from cody_tools.sweep import SweepConfig, parse_seeds, run_sweep, status_table, summarize
+from cody_tools.sweep import SweepConfig, run_sweep, status_table, summarize
 
-from .common import handle_errors
+from .common import config_command, handle_errors
 
 
 def _names(text: str) -> list[str]:
     return [t.strip() for t in text.split(",") if t.strip()]
 
 
-@handle_errors
-def sweep_command(
-    tasks: str = typer.Option(..., help="Comma-separated tasks, e.g. cartpole-swingup,walker-walk."),
-    methods: str = typer.Option(..., help="Comma-separated methods, e.g. cody,curl,pixel-sac."),
-    seeds: str = typer.Option("1-5", help="Seeds: 1-5, or 1,2,3."),
-    steps: Optional[int] = typer.Option(None, help="Environment steps per run (default: the preset's)."),
-    preset: str = typer.Option("paper", help="paper, cpu or smoke."),
-    root: Optional[Path] = typer.Option(None, help="Sweep folder (default: checkpoints/sweeps/<name>)."),
-    address: Optional[str] = typer.Option(None, help="auto or ray://HOST:PORT to join a cluster (default: start Ray locally)."),
-    gpus_per_run: float = typer.Option(0.0, help="GPUs per run; fractions share a card (e.g. 0.5)."),
-    cpus_per_run: float = typer.Option(2.0, help="CPUs per run."),
-    max_concurrent: Optional[int] = typer.Option(None, help="At most this many runs at once."),
-) -> None:
-    """Train every task x method x seed as Ray tasks; finished runs are skipped, interrupted ones resumed."""
+@config_command(SweepConfig, train_options=("task", "method", "seed", "steps", "progress"))
+def sweep_command(cfg: SweepConfig) -> None:
+    """Train every task x method x seed as Ray tasks; finished runs are skipped, interrupted ones resumed.
+
+    Any training-config field (e.g. --batch-size, --amp, --encoder-lr) applies to every run.
+    """
     from rich.console import Console
     from rich.live import Live
 
-    cfg = SweepConfig(tasks=_names(tasks), methods=_names(methods), seeds=parse_seeds(seeds), steps=steps,
-                      preset=preset, root=str(root) if root else None, address=address,
-                      gpus_per_run=gpus_per_run, cpus_per_run=cpus_per_run, max_concurrent=max_concurrent)
-    if max_concurrent is not None and max_concurrent < 1:
-        raise UsageError(f"--max-concurrent must be at least 1, got {max_concurrent}")
     console = Console(stderr=True)
     with Live(console=console, refresh_per_second=2) as live:
         root_dir, specs = run_sweep(cfg, on_update=lambda s: live.update(status_table(s)))

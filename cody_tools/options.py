@@ -8,11 +8,11 @@ once, in its config dataclass.
 from __future__ import annotations
 
 import dataclasses
-from typing import Any
+from typing import Any, Callable
 
 
 def option(default: Any, help: str, *, group: str = "", argument: bool = False, flag: str = "",
-           comma_list: bool = False, cli: bool = True) -> Any:
+           comma_list: bool = False, parse: Callable[[str], Any] | None = None, cli: bool = True) -> Any:
     """A dataclass field with CLI metadata.
 
     Args:
@@ -22,10 +22,12 @@ def option(default: Any, help: str, *, group: str = "", argument: bool = False, 
         argument: a positional argument instead of an ``--option``.
         flag: the option's name when it differs from the field's (``color`` for ``coloring``).
         comma_list: a ``list[str]`` field given on the command line as ``a,b,c``.
+        parse: the command line gives a string that this turns into the field's value
+            (e.g. seeds ``1-5``); it raises UsageError for a bad one.
         cli: False keeps the field out of the command line (Python callers only).
     """
     meta = {"help": help, "group": group, "argument": argument, "flag": flag,
-            "comma_list": comma_list, "cli": cli}
+            "comma_list": comma_list, "parse": parse, "cli": cli}
     if default is ...:
         return dataclasses.field(metadata=meta)
     if isinstance(default, (list, dict)):

@@ -9,16 +9,18 @@ from __future__ import annotations
 
 import json
 import traceback
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Callable
 
-from .config import make_config
+from .config import PRESETS, make_config
 from .envs import get_task
 from .errors import UsageError
 from .fileio import atomic_write_text
 from . import runs
-from .methods import get_method
+from .methods import METHODS, get_method
+from .options import option
+from .train import resolve_task_settings
 
 STATES = ("pending", "running", "done", "skipped", "failed")
 
@@ -27,17 +29,34 @@ STATES = ("pending", "running", "done", "skipped", "failed")
 class SweepConfig:
     """Options of ``run_sweep`` (and `cody sweep`)."""
 
-    tasks: list[str]
-    methods: list[str]
-    seeds: list[int]
-    steps: int | None = None
-    preset: str = "paper"
-    root: str | None = None
-    address: str | None = None
-    gpus_per_run: float = 0.0
-    cpus_per_run: float = 2.0
-    max_concurrent: int | None = None
-    overrides: dict[str, Any] = field(default_factory=dict)
+    tasks: list[str] = option(..., "Comma-separated tasks, e.g. cartpole-swingup,walker-walk.", comma_list=True)
+    methods: list[str] = option(..., f"Comma-separated methods, of: {', '.join(METHODS)}.", comma_list=True)
+    seeds: list[int] = option([1, 2, 3, 4, 5], "Seeds: 1-5, or 1,2,3.", parse=lambda t: parse_seeds(t))
+    steps: int | None = option(None, "Environment steps per run (default: the preset's).")
+    preset: str = option("paper", f"Training preset of every run: {', '.join(PRESETS)}.")
+    root: str | None = option(None, "Sweep folder (default: checkpoints/sweeps/<name>).")
+    address: str | None = option(None, "auto or ray://HOST:PORT to join a cluster (default: start Ray locally).")
+    gpus_per_run: float = option(0.0, "GPUs per run; fractions share a card (e.g. 0.5).")
+    cpus_per_run: float = option(2.0, "CPUs per run.")
+    max_concurrent: int | None = option(None, "At most this many runs at once.")
+    overrides: dict[str, Any] = option({}, "TrainConfig fields for every run (the CLI's config options).", cli=False)
+
+    def validate(self) -> None:
+        """Raise UsageError on the first bad option."""
+        for t in self.tasks:
+            get_task(t)
+        for m in self.methods:
+            get_method(m)
+        if not self.tasks or not self.methods or not self.seeds:
+            raise UsageError("a sweep needs at least one task, one method and one seed")
+        for t in self.tasks:  # unknown preset, field or bad value: an error before anything starts
+            for m in self.methods:
+                resolve_task_settings(make_config(self.preset, task=t, method=m, steps=self.steps, **self.overrides))
+        if self.cpus_per_run <= 0 or self.gpus_per_run < 0:
+            raise UsageError(f"--cpus-per-run must be > 0 and --gpus-per-run >= 0, got {self.cpus_per_run}, "
+                             f"{self.gpus_per_run}")
+        if self.max_concurrent is not None and self.max_concurrent < 1:
+            raise UsageError(f"--max-concurrent must be at least 1, got {self.max_concurrent}")
 
 
 @dataclass
@@ -82,13 +101,8 @@ def default_root(cfg: SweepConfig) -> Path:
 
 def plan(cfg: SweepConfig) -> tuple[Path, list[RunSpec]]:
     """Validate the grid and list its runs (task-major)."""
+    cfg.validate()
     tasks = [get_task(t).name for t in cfg.tasks]
-    for m in cfg.methods:
-        get_method(m)
-    make_config(cfg.preset, **cfg.overrides)  # unknown preset or field: an error before anything starts
-    if cfg.cpus_per_run <= 0 or cfg.gpus_per_run < 0:
-        raise UsageError(f"--cpus-per-run must be > 0 and --gpus-per-run >= 0, got {cfg.cpus_per_run}, "
-                         f"{cfg.gpus_per_run}")
     root = Path(cfg.root) if cfg.root else default_root(cfg)
     specs = [RunSpec(t, m, s, str(runs.run_dir(t, m, s, root))) for t in tasks for m in cfg.methods for s in cfg.seeds]
     return root, specs

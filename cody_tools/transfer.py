@@ -6,12 +6,13 @@ from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from .checkpoints import LoadedEncoder, load_encoder
-from .config import make_config
+from .config import PRESETS, make_config
+from .options import option
 from .envs import get_task
 from .errors import UsageError
 from .analysis.plots import mean_band, new_figure, save_figure
 from . import runs
-from .train import train
+from .train import resolve_task_settings, train
 
 # the paper's pairs (section "Generalization")
 PAPER_PAIRS = (("cartpole-balance", "cartpole-swingup"), ("walker-walk", "walker-run"),
@@ -33,21 +34,32 @@ def check_baseline(name: str | None) -> str | None:
 class TransferConfig:
     """Options of ``run_transfer`` (and `cody transfer`)."""
 
-    src: str
-    dst: str
-    ckpt: str | None = None
-    method: str = "cody"
-    seed: int = 1
-    steps: int | None = None
-    preset: str = "paper"
-    baseline: str | None = "pixel-sac"
-    finetune: bool = False
-    run_dir: str | None = None
-    allow_cross_domain: bool = False
-    resume: bool = False
-    force: bool = False
-    progress: bool = True
-    overrides: dict | None = None
+    src: str = option(..., "Task the encoder was trained on, e.g. walker-walk.")
+    dst: str = option(..., "Task to learn on the frozen encoder, e.g. walker-run.")
+    ckpt: str | None = option(None, "encoder.pt or its run folder (default: checkpoints/<src>-<method>-seed<N>/, "
+                              "else the shipped checkpoints/<src>-<method>/).")
+    method: str = option("cody", "Method of the source run (names the default checkpoint).")
+    seed: int = option(1, "Seed of both new agents.")
+    steps: int | None = option(None, "Environment steps on dst (default: the preset's).")
+    preset: str = option("paper", f"Training preset of both agents: {', '.join(PRESETS)}.")
+    baseline: str | None = option("pixel-sac", f"Scratch baseline on dst: {', '.join(BASELINES)} or none "
+                                  "(pixel-sac: the paper's, no augmentation; rad: SAC + random shifts).")
+    finetune: bool = option(False, "Train the encoder too (not in the paper).")
+    run_dir: str | None = option(None, "Output folder (default: checkpoints/transfer-<src>-to-<dst>-<method>-seed<N>).")
+    allow_cross_domain: bool = option(False, "Permit src and dst of different domains.")
+    resume: bool = option(False, "Continue interrupted runs from their snapshots.")
+    force: bool = option(False, "Replace this seed's existing runs.")
+    progress: bool = option(True, "Show progress bars.")
+    overrides: dict | None = option({}, "TrainConfig fields for both agents (the CLI's config options).", cli=False)
+
+    def validate(self) -> None:
+        """Raise UsageError on the first bad option (tasks, baseline, preset, training fields)."""
+        get_task(self.src), get_task(self.dst)
+        check_baseline(self.baseline)
+        resolve_task_settings(make_config(self.preset, task=self.dst, method="pixel-sac", steps=self.steps,
+                                          **(self.overrides or {})))
+        if self.resume and self.force:
+            raise UsageError("--resume and --force exclude each other")
 
 
 @dataclass
@@ -92,6 +104,7 @@ def run_transfer(cfg: TransferConfig) -> TransferResult:
     folders (same rules, resume and files as `cody train`); ``<run_dir>/transfer.png`` shows
     every seed present in ``run_dir`` (mean and 95% band).
     """
+    cfg.validate()
     src, dst, ckpt, enc = check_pair(cfg)
     baseline = check_baseline(cfg.baseline)
     run_dir = Path(cfg.run_dir) if cfg.run_dir else runs.transfer_dir(src, dst, cfg.method, cfg.seed)

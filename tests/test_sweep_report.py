@@ -110,6 +110,16 @@ def test_a_dead_worker_fails_its_run_and_the_others_finish(ray_local, tmp_path):
     assert [r["state"] for r in saved] == ["failed", "done"]
 
 
+def test_sweep_cli_refuses_bad_training_options_before_starting(tmp_path):
+    from helpers import one_line_error
+
+    base = ["sweep", "--tasks", "cartpole-swingup", "--methods", "cody", "--root", str(tmp_path / "s")]
+    one_line_error(CliRunner().invoke(app, base + ["--batch-size=-3"]), "batch_size must be zero or more")
+    one_line_error(CliRunner().invoke(app, base + ["--seeds", "3-1"]), "seeds '3-1'")
+    one_line_error(CliRunner().invoke(app, base + ["--encoder-update", "both"]), "encoder_update must be one of")
+    assert not (tmp_path / "s").exists()
+
+
 def test_sweep_rejects_bad_grids(tmp_path):
     with pytest.raises(UsageError, match="walker-wlak"):
         run_sweep(SweepConfig(tasks=["walker-wlak"], methods=["cody"], seeds=[1], root=str(tmp_path)))

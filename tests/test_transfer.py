@@ -112,6 +112,23 @@ def test_bad_pairs_are_one_line_errors(smoke_run, state_run, tmp_path):
                                        "--ckpt", ck, "--baseline", "sac"]), "unknown baseline 'sac'", "pixel-sac, rad, none")
 
 
+def test_cli_training_options_reach_both_agents_and_are_recorded(smoke_run, tmp_path):
+    out = tmp_path / "t"
+    args = ["transfer", "--src", "cartpole-swingup", "--dst", "cartpole-balance", "--ckpt", str(smoke_run),
+            "--steps", "80", "--run-dir", str(out), "--no-progress", "--episode-length", "80",
+            "--init-steps", "40", "--eval-every", "80", "--eval-episodes", "1", "--batch-size", "8",
+            "--replay-capacity", "1000", "--hidden-dim", "32", "--no-tensorboard", "--critic-lr", "0.0005"]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 0, result.output
+    for arm in ("transfer", "baseline"):
+        cfg = json.loads((out / "seed1" / arm / "config.json").read_text())
+        assert (cfg["critic_lr"], cfg["batch_size"], cfg["hidden_dim"]) == (0.0005, 8, 32), arm
+    recorded = json.loads((out / "config.json").read_text())["transfer"]["overrides"]
+    assert recorded["critic_lr"] == 0.0005 and "latent_dim" not in recorded
+    one_line_error(runner.invoke(app, args[:7] + ["--aug-pad=-1"]), "aug_pad must be zero or more, got -1")
+    one_line_error(runner.invoke(app, args[:7] + ["--preset", "fast"]), "unknown preset 'fast'")
+
+
 def test_missing_default_checkpoint_prints_train_command(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
     with pytest.raises(UsageError, match="cody train --task walker-walk --method cody --seed 3"):
