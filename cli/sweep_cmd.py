@@ -2,20 +2,12 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-from typing import Optional
-
 import typer
 
-from cody_tools.errors import UsageError
-from cody_tools.report import make_report
+from cody_tools.report import ReportConfig, make_report
 from cody_tools.sweep import SweepConfig, run_sweep, status_table, summarize
 
-from .common import config_command, handle_errors
-
-
-def _names(text: str) -> list[str]:
-    return [t.strip() for t in text.split(",") if t.strip()]
+from .common import config_command
 
 
 @config_command(SweepConfig, train_options=("task", "method", "seed", "steps", "progress"))
@@ -36,19 +28,10 @@ def sweep_command(cfg: SweepConfig) -> None:
         raise typer.Exit(1)
 
 
-@handle_errors
-def report_command(
-    root: Path = typer.Argument(..., help="Folder to search for run folders (config.json + eval.csv)."),
-    at: str = typer.Option("100000,500000", help="Comma-separated env steps of the table."),
-    out: Optional[Path] = typer.Option(None, help="Output folder (default: ROOT/report)."),
-    paper: bool = typer.Option(True, "--paper/--no-paper", help="Show the paper's numbers beside ours."),
-) -> None:
+@config_command(ReportConfig)
+def report_command(cfg: ReportConfig) -> None:
     """Tables (mean +- standard error over seeds), curves per task, and compute per method."""
-    try:
-        steps = [int(s) for s in _names(at)]
-    except ValueError:
-        raise UsageError(f"--at '{at}' is not a comma-separated list of env steps") from None
-    result = make_report(root, steps, out, paper)
+    result = make_report(cfg.root, cfg.at, cfg.out, cfg.paper)
     typer.echo(result.markdown)
     typer.echo(f"\ntable:   {result.table_md}, {result.table_csv}")
     typer.echo(f"curves:  {', '.join(str(c) for c in result.curves)}")

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any, Optional
 
@@ -10,25 +11,34 @@ import typer
 from cody_tools import runs
 from cody_tools.config import PRESETS, TrainConfig, make_config
 from cody_tools.envs import get_task
-from cody_tools.methods import METHODS
-from cody_tools.train import resume_config, train
+from cody_tools.train import RESUMABLE_FIELDS, resume_config, train
 
 from .common import handle_errors, with_config_options
 
 _EXPLICIT = ("task", "method", "seed", "steps", "device")
 _DEFAULTS = {"task": "cartpole-swingup", "method": "cody", "seed": 1}
+_FIELDS = {f.name: f for f in dataclasses.fields(TrainConfig)}
+
+
+def _help(name: str, note: str = "") -> str:
+    """TrainConfig's help text of a field, its default, and what --resume does with it."""
+    f = _FIELDS[name]
+    default = "the preset's" if name == "steps" else f.default
+    extra = f"; {note}" if note else ""
+    resume = "changes the run's" if name in RESUMABLE_FIELDS else "must be the run's"
+    return f"{f.metadata['help']} (default: {default}{extra}; with --resume: {resume})"
 
 
 @with_config_options(TrainConfig, skip=_EXPLICIT)
 @handle_errors
 def train_command(
-    task: Optional[str] = typer.Option(None, help="Task name, e.g. walker-walk (default: cartpole-swingup; with --resume, the run's)."),
-    method: Optional[str] = typer.Option(None, help=", ".join(METHODS) + " (docs/training.md, Methods; default: cody)."),
-    seed: Optional[int] = typer.Option(None, help="Random seed (default: 1)."),
-    steps: Optional[int] = typer.Option(None, help="Environment steps to train (default: the preset's)."),
-    preset: str = typer.Option("paper", help=f"{', '.join(PRESETS)}: paper (the paper's budget), cpu (about an hour on 2 CPU cores) or smoke (minutes on a CPU); ignored with --resume."),
+    task: Optional[str] = typer.Option(None, help=_help("task")),
+    method: Optional[str] = typer.Option(None, help=_help("method", "docs/training.md, Methods")),
+    seed: Optional[int] = typer.Option(None, help=_help("seed")),
+    steps: Optional[int] = typer.Option(None, help=_help("steps", "the preset's")),
+    preset: str = typer.Option("paper", help=f"One of {', '.join(PRESETS)} (paper: the paper's budget; cpu: about an hour on 2 CPU cores; smoke: minutes); ignored with --resume."),
     run_dir: Optional[Path] = typer.Option(None, help="Run folder (default: checkpoints/<task>-<method>-seed<N>)."),
-    device: Optional[str] = typer.Option(None, help="auto, cpu or cuda (default: auto)."),
+    device: Optional[str] = typer.Option(None, help=_help("device")),
     resume: bool = typer.Option(False, "--resume", help="Continue an interrupted run from its snapshot, with the config it was started with (options given must agree, except --steps and --device)."),
     force: bool = typer.Option(False, "--force", help="Replace an existing run folder."),
     **overrides: Any,

@@ -11,6 +11,7 @@ import json
 from dataclasses import dataclass
 from typing import Any
 
+from .envs import TASKS
 from .errors import UsageError
 from .options import option
 
@@ -24,7 +25,7 @@ class TrainConfig:
     """Everything that defines one training run. Defaults are the paper's values."""
 
     # run
-    task: str = _f("cartpole-swingup", "Task name `domain-task` (see `cody_tools.envs.TASKS`).", "run")
+    task: str = _f("cartpole-swingup", f"Task name `domain-task`: {', '.join(TASKS)}.", "run")
     method: str = _f("cody", "cody, non-tem, non-pred, non-mv, curl, pixel-sac (vanilla), rad (pixel-sac + random shifts) or state-sac.", "run")
     seed: int = _f(1, "Seed of networks, replay sampling and environments.", "run")
     steps: int = _f(500_000, "Training budget in environment steps (simulator frames).", "run")

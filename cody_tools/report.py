@@ -16,6 +16,7 @@ from .analysis.plots import mean_band, new_figure, save_figure
 from .fileio import atomic_write_text
 from . import runs as run_files
 from .methods import METHODS
+from .options import option
 from .paper import PAPER_COMPUTE, paper_value
 
 
@@ -214,6 +215,31 @@ class ReportResult:
     markdown: str
 
 
+def parse_steps(text: str) -> list[int]:
+    """'100000,500000' -> [100000, 500000]."""
+    try:
+        return [int(s) for s in text.split(",") if s.strip()]
+    except ValueError:
+        raise UsageError(f"--at '{text}' is not a comma-separated list of env steps") from None
+
+
+@dataclass
+class ReportConfig:
+    """Options of ``make_report`` (and `cody report`)."""
+
+    root: str = option(..., "Folder to search for run folders (config.json + eval.csv).", argument=True)
+    at: list[int] = option([100_000, 500_000], "Comma-separated env steps of the table.", parse=parse_steps)
+    out: str | None = option(None, "Output folder (default: ROOT/report).")
+    paper: bool = option(True, "Show the paper's numbers beside ours.")
+
+    def validate(self) -> None:
+        """Raise UsageError on the first bad option."""
+        if not Path(self.root).is_dir():
+            raise UsageError(f"{self.root} is not a folder")
+        if not self.at or any(s < 1 for s in self.at):
+            raise UsageError(f"--at steps must be positive, got {self.at}")
+
+
 def make_report(root: str | Path, at: list[int] | None = None, out: str | Path | None = None,
                 paper: bool = True) -> ReportResult:
     """Read every run under ``root`` and write table.md, table.csv, curves_<task>.png, compute.md.
@@ -221,12 +247,9 @@ def make_report(root: str | Path, at: list[int] | None = None, out: str | Path |
     Raises:
         UsageError: ``root`` missing or holding no run folders, or a step below 1.
     """
-    root = Path(root)
-    steps = sorted(at or [100_000, 500_000])
-    if not root.is_dir():
-        raise UsageError(f"{root} is not a folder")
-    if any(s < 1 for s in steps):
-        raise UsageError(f"--at steps must be positive, got {steps}")
+    cfg = ReportConfig(str(root), sorted(at or [100_000, 500_000]), None if out is None else str(out), paper)
+    cfg.validate()
+    root, steps = Path(root), cfg.at
     runs = find_runs(root)
     if not runs:
         raise UsageError(f"no run folders (config.json + eval.csv) under {root}")
