@@ -103,7 +103,8 @@ def plan(cfg: SweepConfig) -> tuple[Path, list[RunSpec]]:
     """Validate the grid and list its runs (task-major)."""
     cfg.validate()
     tasks = [get_task(t).name for t in cfg.tasks]
-    root = Path(cfg.root) if cfg.root else default_root(cfg)
+    # absolute: a worker's working directory is not the driver's
+    root = (Path(cfg.root) if cfg.root else default_root(cfg)).resolve()
     specs = [RunSpec(t, m, s, str(runs.run_dir(t, m, s, root))) for t in tasks for m in cfg.methods for s in cfg.seeds]
     return root, specs
 
@@ -129,6 +130,49 @@ def train_one(cfg_dict: dict[str, Any], run_dir: str) -> dict[str, Any]:
         except Exception as exc:  # reported; the other runs go on
             traceback.print_exc(file=f)
             return {"state": "failed", "error": f"{type(exc).__name__}: {exc}", "log": str(log)}
+
+
+def _probe(path: str, token: str) -> str:
+    """Body of the probe task: write ``token`` at ``path`` on whatever node runs it."""
+    import socket
+
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(token)
+    return socket.gethostname()
+
+
+def check_shared_root(ray, root: Path, timeout_s: float = 120.0) -> int:
+    """Make sure every Ray node writes run folders where the driver reads them.
+
+    A probe task pinned to each alive node writes a file under ``root``; the driver must then
+    read every one. A node whose file the driver cannot see has ``root`` on storage of its own.
+
+    Returns:
+        the number of nodes checked.
+
+    Raises:
+        UsageError: naming the root and a node that does not share it.
+    """
+    import uuid
+
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    token = uuid.uuid4().hex
+    nodes = [n for n in ray.nodes() if n.get("Alive")]
+    probe = ray.remote(num_cpus=0, max_retries=0)(_probe)
+    paths = {n["NodeID"]: root / f".probe-{n['NodeID'][:16]}" for n in nodes}
+    refs = [probe.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False))
+            .remote(str(paths[n["NodeID"]]), token) for n in nodes]
+    ray.get(refs, timeout=timeout_s)
+    unseen = [n for n in nodes if not paths[n["NodeID"]].is_file() or paths[n["NodeID"]].read_text() != token]
+    for path in paths.values():
+        path.unlink(missing_ok=True)
+    if unseen:
+        node = unseen[0]
+        raise UsageError(f"sweep root {root} is not shared: {len(unseen)} of {len(nodes)} Ray nodes (e.g. "
+                         f"{node.get('NodeManagerAddress', node['NodeID'])}) write there where this machine "
+                         "cannot read; give --root on storage every node mounts at the same path")
+    return len(nodes)
 
 
 def _write_sweep_json(root: Path, cfg: SweepConfig, specs: list[RunSpec]) -> None:
@@ -172,6 +216,7 @@ def run_sweep(cfg: SweepConfig, on_update: Callable[[list[RunSpec]], None] | Non
                 ray.init(address=cfg.address, include_dashboard=False, log_to_driver=False)
             else:
                 ray.init(include_dashboard=False, log_to_driver=False)
+        check_shared_root(ray, root)
         remote = ray.remote(num_cpus=cfg.cpus_per_run, num_gpus=cfg.gpus_per_run, max_retries=0)(task_fn)
         limit = cfg.max_concurrent or len(todo)
         waiting, running = list(todo), {}
