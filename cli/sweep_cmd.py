@@ -14,7 +14,7 @@ from .common import config_command
 def sweep_command(cfg: SweepConfig) -> None:
     """Train every task x method x seed as Ray tasks; finished runs are skipped, interrupted ones resumed.
 
-    Any training-config field (e.g. --batch-size, --amp, --encoder-lr) applies to every run.
+    Any training-config field (e.g. --batch-size, --amp, --aux-lr) applies to every run.
     """
     from rich.console import Console
     from rich.live import Live

@@ -121,9 +121,9 @@ class Agent:
         }
         if self.aux is not None:
             own = self.aux.online_parameters() + (encoder if self.separate else [])
-            self.optimizers["aux"] = adam(own, lr=cfg.encoder_lr)
+            self.optimizers["aux"] = adam(own, lr=cfg.aux_lr)
         # joint only: the weight of grad L_aux in the critic's step
-        self.aux_grad_scale = cfg.encoder_lr / cfg.critic_lr if cfg.critic_lr else float("inf")
+        self.aux_grad_scale = cfg.aux_lr / cfg.critic_lr if cfg.critic_lr else float("inf")
 
     @staticmethod
     def trainable(module: nn.Module) -> list[nn.Parameter]:

@@ -55,7 +55,7 @@ class TrainConfig:
     # optimisation
     actor_lr: float = _f(1e-3, "Actor learning rate (rho_a).", "optim")
     critic_lr: float = _f(1e-3, "Critic learning rate (rho_c); also the encoder's step size for the critic loss.", "optim")
-    encoder_lr: float = _f(1e-3, "Auxiliary learning rate (rho_e): encoder (auxiliary loss), action encoder, transition model, bilinear W. 1e-3 is the authors' launcher and CURL's value; the paper's table prints 1e-5.", "optim")
+    aux_lr: float = _f(1e-3, "Auxiliary learning rate (rho_e): encoder (auxiliary loss), action encoder, transition model, bilinear W. 1e-3 is the authors' launcher and CURL's value; the paper's table prints 1e-5.", "optim")
     encoder_update: str = _f("separate", "separate: the encoder takes two Adam steps per update, rho_c on grad L_Q and rho_e on grad L_aux, each in its own optimiser (paper Algorithm 1); joint: one Adam step on grad L_Q + (rho_e/rho_c) grad L_aux (a cheaper approximation, not the paper's).", "optim")
     alpha_lr: float = _f(1e-4, "Temperature learning rate.", "optim")
     alpha_beta: float = _f(0.5, "Adam beta1 of the temperature optimiser.", "optim")
@@ -116,6 +116,8 @@ FIELD_NAMES = tuple(f.name for f in dataclasses.fields(TrainConfig))
 ENCODER_UPDATES = ("separate", "joint")
 # what a config.json written before a field existed meant by it (the behaviour of that version)
 LEGACY_VALUES: dict[str, Any] = {"encoder_update": "joint"}
+# fields of older versions under their new names
+RENAMED: dict[str, str] = {"encoder_lr": "aux_lr"}
 
 
 def field_docs() -> list[tuple[str, str, Any, str, str]]:
@@ -141,6 +143,8 @@ def make_config(preset: str = "paper", **overrides: Any) -> TrainConfig:
         raise UsageError(f"unknown preset '{preset}'; choose one of: {', '.join(PRESETS)}")
     values = dict(PRESETS[preset])
     for key, value in overrides.items():
+        if key in RENAMED:
+            raise UsageError(f"config field '{key}' is now called '{RENAMED[key]}'")
         if key not in FIELD_NAMES:
             raise UsageError(f"unknown config field '{key}'; known fields: {', '.join(FIELD_NAMES)}")
         if value is not None:
@@ -156,9 +160,11 @@ def legacy_fields(data: dict[str, Any]) -> dict[str, Any]:
 def config_from_dict(data: dict[str, Any]) -> TrainConfig:
     """Rebuild a config saved by ``to_dict``.
 
-    Unknown keys from other versions are dropped; a field the saved config predates takes the
-    value its version used (``LEGACY_VALUES``: a config without ``encoder_update`` is ``joint``).
+    Unknown keys from other versions are dropped, renamed ones (``RENAMED``: ``encoder_lr`` is
+    ``aux_lr``) read under their new name, and a field the saved config predates takes the value
+    its version used (``LEGACY_VALUES``: a config without ``encoder_update`` is ``joint``).
     """
+    data = {RENAMED.get(k, k): v for k, v in data.items()}
     values = {k: v for k, v in data.items() if k in FIELD_NAMES}
     return TrainConfig(**{**legacy_fields(data), **values})
 

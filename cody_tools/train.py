@@ -55,7 +55,7 @@ def resolve_task_settings(cfg: TrainConfig) -> tuple[TaskSpec, MethodSpec, Train
     for name in ("steps", "init_steps", "action_repeat", "batch_size", "aug_pad"):
         if getattr(cfg, name) < 0:
             raise UsageError(f"{name} must be zero or more, got {getattr(cfg, name)}")
-    for name in ("actor_lr", "critic_lr", "encoder_lr", "alpha_lr", "init_temperature"):
+    for name in ("actor_lr", "critic_lr", "aux_lr", "alpha_lr", "init_temperature"):
         if not getattr(cfg, name) > 0:
             raise UsageError(f"{name} must be positive, got {getattr(cfg, name)}")
     if cfg.encoder_update not in ENCODER_UPDATES:

@@ -119,7 +119,7 @@ def test_methods_have_the_expected_auxiliary_parts():
 @pytest.mark.parametrize("method", ALL)
 def test_actor_step_in_the_update_changes_actor_but_not_encoder_or_critic(method):
     # critic and auxiliary steps at lr 0: whatever moves the encoder or critic is the actor's step
-    agent = make_agent(method, critic_lr=0.0, encoder_lr=0.0)
+    agent = make_agent(method, critic_lr=0.0, aux_lr=0.0)
     enc, critic, actor = snap(agent.encoder), snap(agent.critic), snap(agent.actor)
     metrics = agent.update(make_batch(method))
     assert "losses/actor" in metrics

@@ -70,7 +70,7 @@ def test_train_then_refuse_to_overwrite(tmp_path):
 def test_help_lists_config_fields():
     result = invoke("train", "--help")
     assert result.exit_code == 0
-    for option in ["--encoder-lr", "--tmi-weight", "--pred-weight", "--transition-tau", "--resume"]:
+    for option in ["--aux-lr", "--tmi-weight", "--pred-weight", "--transition-tau", "--resume"]:
         assert option in result.output
 
 

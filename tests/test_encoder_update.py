@@ -74,7 +74,7 @@ def test_separate_puts_encoder_in_exactly_critic_and_aux(method):
     for p in agent.encoder.parameters():
         assert holders(agent, p) == ["critic", "aux"]
     assert agent.optimizers["critic"].param_groups[0]["lr"] == agent.cfg.critic_lr
-    assert agent.optimizers["aux"].param_groups[0]["lr"] == agent.cfg.encoder_lr
+    assert agent.optimizers["aux"].param_groups[0]["lr"] == agent.cfg.aux_lr
     others = [p for n, m in agent.online_modules().items() if n != "encoder" for p in m.parameters()
               if p.requires_grad] + [agent.log_alpha]
     for p in others:
@@ -109,11 +109,11 @@ def test_separate_with_critic_lr_zero_still_moves_encoder_by_the_aux_step():
     agent.update(make_batch())
     moved = max((a - b).abs().max().item() for a, b in zip(encoder_state(agent), before))
     # a first Adam step moves each element with a gradient by about lr = 1e-3
-    assert moved == pytest.approx(agent.cfg.encoder_lr, rel=0.01)
+    assert moved == pytest.approx(agent.cfg.aux_lr, rel=0.01)
 
 
-def test_separate_with_encoder_lr_zero_is_one_adam_step_on_the_critic_gradient():
-    agent = make_agent("cody", encoder_lr=0.0)
+def test_separate_with_aux_lr_zero_is_one_adam_step_on_the_critic_gradient():
+    agent = make_agent("cody", aux_lr=0.0)
     ref = copy.deepcopy(agent)
     batch = make_batch()
     torch.manual_seed(5)
@@ -127,7 +127,7 @@ def test_separate_with_encoder_lr_zero_is_one_adam_step_on_the_critic_gradient()
 
 
 def test_separate_is_two_adam_steps_each_on_its_own_gradient():
-    agent = make_agent("cody", critic_lr=1e-3, encoder_lr=3e-4)
+    agent = make_agent("cody", critic_lr=1e-3, aux_lr=3e-4)
     ref = copy.deepcopy(agent)
     batch = make_batch(1)
     torch.manual_seed(9)
@@ -144,7 +144,7 @@ def test_separate_is_two_adam_steps_each_on_its_own_gradient():
 
 
 def test_joint_is_one_adam_step_on_the_scaled_sum():
-    agent = make_agent("cody", encoder_update="joint", critic_lr=1e-3, encoder_lr=1e-5)
+    agent = make_agent("cody", encoder_update="joint", critic_lr=1e-3, aux_lr=1e-5)
     ref = copy.deepcopy(agent)
     batch = make_batch(2)
     torch.manual_seed(3)
@@ -164,7 +164,7 @@ def test_joint_is_one_adam_step_on_the_scaled_sum():
 # CURL steps the encoder at its own rate --------------------------------------------------------
 def test_curl_loss_alone_moves_the_encoder_at_adam_1e3():
     agent = make_agent("curl", critic_lr=0.0)
-    assert agent.cfg.encoder_lr == 1e-3
+    assert agent.cfg.aux_lr == 1e-3
     before = encoder_state(agent)
     agent.update(make_batch())
     steps = torch.cat([(a - b).abs().flatten() for a, b in zip(encoder_state(agent), before)])
@@ -200,7 +200,16 @@ def test_pixel_sac_trains_on_the_raw_observations():
 @pytest.mark.parametrize("method", ["cody", "non-tem", "non-pred", "non-mv", "curl"])
 def test_default_aux_rate_and_update(method):
     cfg = make_config("paper", method=method)
-    assert (cfg.encoder_update, cfg.encoder_lr) == ("separate", 1e-3)
+    assert (cfg.encoder_update, cfg.aux_lr) == ("separate", 1e-3)
+
+
+def test_config_of_0_1_reads_encoder_lr_as_aux_lr():
+    data = make_config("paper").to_dict()
+    data["encoder_lr"] = data.pop("aux_lr") / 100
+    assert config_from_dict(data).aux_lr == 1e-5
+    from cody_tools.errors import UsageError
+    with pytest.raises(UsageError, match="config field 'encoder_lr' is now called 'aux_lr'"):
+        make_config("paper", encoder_lr=1e-5)
 
 
 def test_config_without_encoder_update_loads_as_joint():
@@ -235,7 +244,7 @@ def test_cody_train_resume_continues_an_old_run_under_its_own_defaults(tmp_path)
 
     run = tmp_path / "old"
     # as 0.1 trained: joint, rho_e 1e-5; its config.json has no encoder_update
-    train(tiny_config("cody", steps=160, encoder_update="joint", encoder_lr=1e-5), run)
+    train(tiny_config("cody", steps=160, encoder_update="joint", aux_lr=1e-5), run)
     saved = json.loads((run / "config.json").read_text())
     del saved["encoder_update"]
     (run / "config.json").write_text(json.dumps(saved))
@@ -244,7 +253,7 @@ def test_cody_train_resume_continues_an_old_run_under_its_own_defaults(tmp_path)
     assert result.exit_code == 0, result.output
     assert "predates the field encoder_update" in result.output and "encoder_update=joint" in result.output
     assert "done: 320 env steps" in result.output
-    assert json.loads((run / "config.json").read_text())["encoder_lr"] == 1e-5
+    assert json.loads((run / "config.json").read_text())["aux_lr"] == 1e-5
     clash = CliRunner().invoke(app, ["train", "--run-dir", str(run), "--resume", "--encoder-update", "separate"])
     assert clash.exit_code == 2 and "cannot resume with encoder_update='separate'" in clash.output
 

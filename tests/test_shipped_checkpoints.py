@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from cody_tools.checkpoints import load_dynamics, load_encoder, load_policy
-from cody_tools.config import make_config
+from cody_tools.config import config_from_dict, make_config
 from cody_tools.envs import make_env
 from cody_tools.evaluate import run_episode
 
@@ -60,8 +60,8 @@ def test_shipped_encoder_metadata(name, method):
 
 
 def test_shipped_checkpoints_are_what_their_names_say():
-    cody = json.loads((ROOT / "cartpole-balance-cody" / "config.json").read_text())
-    assert (cody["encoder_update"], cody["encoder_lr"]) == ("separate", 1e-3)  # 0.2's defaults
+    cody = config_from_dict(json.loads((ROOT / "cartpole-balance-cody" / "config.json").read_text()))
+    assert (cody.encoder_update, cody.aux_lr) == ("separate", 1e-3)  # 0.2's defaults
     pixel_sac = json.loads((ROOT / "cartpole-balance-pixel-sac" / "config.json").read_text())
     assert "encoder_update" in pixel_sac, "a 0.1 pixel-sac run shifted its inputs: that is rad"
     rad = json.loads((ROOT / "cartpole-balance-rad" / "config.json").read_text())

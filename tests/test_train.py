@@ -132,17 +132,19 @@ def test_resume_needs_a_snapshot_and_the_same_config(tmp_path):
 
 
 def test_non_finite_loss_stops_with_its_name_and_step(tmp_path, monkeypatch):
-    import cody_tools.methods as methods
+    import dataclasses
 
-    real = methods.prediction_loss
+    from cody_tools.losses import OBJECTIVES
+
+    real = OBJECTIVES["pred"]
     calls = {"n": 0}
 
-    def poisoned(zhat, z_next):
+    def poisoned(head, x):
         calls["n"] += 1
-        loss = real(zhat, z_next)
+        loss = real.loss(head, x)
         return loss * float("nan") if calls["n"] >= 3 else loss
 
-    monkeypatch.setattr(methods, "prediction_loss", poisoned)
+    monkeypatch.setitem(OBJECTIVES, "pred", dataclasses.replace(real, loss=poisoned))
     run = tmp_path / "run"
     with pytest.raises(NonFiniteLossError) as info:
         train(tiny_config("cody", steps=320), run)
