@@ -6,7 +6,8 @@ from pathlib import Path
 from cody_tools.config import FIELD_NAMES, config_markdown
 from cody_tools.methods import METHODS
 
-DOCS = Path(__file__).resolve().parent.parent / "docs" / "training.md"
+ROOT = Path(__file__).resolve().parent.parent
+DOCS = ROOT / "docs" / "training.md"
 
 
 def test_config_table_matches_dataclass():
@@ -34,3 +35,15 @@ def test_relative_links_and_images_exist():
             if not (page.parent / target.split("#")[0]).exists():
                 broken.append(f"{page.relative_to(root)}: {target}")
     assert not broken, broken
+
+
+def test_readme_layout_table_names_every_module():
+    readme = (ROOT / "README.md").read_text()
+    layout = readme[readme.index("## Layout"):]
+    for path in sorted((ROOT / "cody_tools").glob("*.py")):
+        if path.name != "__init__.py":
+            assert f"`{path.name}`" in layout or f"`cody_tools/{path.name}`" in layout, path.name
+    for folder in ("analysis", "viewer", "losses"):
+        assert f"`cody_tools/{folder}/`" in layout, folder
+    for name in ("tmi", "mvmi", "pred", "curl", "objective", "infonce"):
+        assert f"`{name}.py`" in layout, name
