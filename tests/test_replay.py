@@ -209,17 +209,6 @@ def test_load_into_smaller_ring_keeps_newest_wrapped_or_not(writes):
     assert set(_check_batch_exact(env, small.sample(3000))) == valid
 
 
-def test_load_into_smaller_ring_keeps_newest():
-    buf = _make(100)
-    env = FakeEnv(buf, seed=4)
-    env.run(90)
-    small = _make(20)
-    small.load_state_dict(_roundtrip(buf.state_dict()))
-    valid = env.valid_ids(_ring(20))
-    assert len(small) == len(valid)
-    assert set(_check_batch_exact(env, small.sample(3000))) == valid
-
-
 def test_state_mode_vectors():
     dim = 5
     buf = ReplayBuffer(40, (dim,), np.float32, ACTION_DIM, 1, seed=0)

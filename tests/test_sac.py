@@ -90,20 +90,23 @@ def test_next_action_in_the_target_comes_from_the_target_encoder_and_online_acto
     assert not torch.allclose(wrong, expected, rtol=1e-3)
 
 
-def test_actor_and_temperature_losses_after_the_critic_step():
-    # critic at lr 0, so the critic the actor sees is the one before the update
-    agent = make_agent(critic_lr=0.0)
-    ref = copy.deepcopy(agent)
-    batch = state_batch(1)
-    torch.manual_seed(21)
-    metrics = agent.update(batch)
-    torch.manual_seed(21)
+def actor_losses_by_hand(ref: Agent, batch: Batch, seed: int) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(actor loss, temperature loss, log pi) of update 0 under ``seed``, with ``ref``'s critic."""
+    torch.manual_seed(seed)
     with torch.no_grad():
         ref.actor(batch.next_obs)  # the target's next-action noise comes first
         _, action, logp = ref.actor(batch.obs)
         q = torch.minimum(*ref.critic(batch.obs, action))
-        actor_loss = (0.1 * logp - q).mean()
-        alpha_loss = (0.1 * (-logp - (-ACTION_DIM))).mean()
+        return (0.1 * logp - q).mean(), (0.1 * (-logp - (-ACTION_DIM))).mean(), logp
+
+
+def test_actor_and_temperature_losses_after_the_critic_step():
+    # critic at lr 0, so the critic the actor sees is the one before the update
+    agent = make_agent(critic_lr=0.0)
+    ref, batch = copy.deepcopy(agent), state_batch(1)
+    torch.manual_seed(21)
+    metrics = agent.update(batch)
+    actor_loss, alpha_loss, logp = actor_losses_by_hand(ref, batch, 21)
     torch.testing.assert_close(metrics["losses/actor"], actor_loss, rtol=1e-5, atol=1e-6)
     torch.testing.assert_close(metrics["losses/alpha"], alpha_loss, rtol=1e-5, atol=1e-6)
     torch.testing.assert_close(metrics["train/entropy"], -logp.mean(), rtol=1e-5, atol=1e-6)
@@ -111,15 +114,10 @@ def test_actor_and_temperature_losses_after_the_critic_step():
 
 def test_actor_sees_the_critic_after_its_step():
     agent = make_agent(critic_lr=1e-2)
-    ref = copy.deepcopy(agent)
-    batch = state_batch(2)
+    ref, batch = copy.deepcopy(agent), state_batch(2)
     torch.manual_seed(8)
     metrics = agent.update(batch)
-    torch.manual_seed(8)
-    with torch.no_grad():
-        ref.actor(batch.next_obs)
-        _, action, logp = ref.actor(batch.obs)
-        before = (0.1 * logp - torch.minimum(*ref.critic(batch.obs, action))).mean()
+    before, _, _ = actor_losses_by_hand(ref, batch, 8)
     assert not torch.allclose(metrics["losses/actor"], before, rtol=1e-4)
 
 
