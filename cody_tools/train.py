@@ -113,11 +113,16 @@ def load_run_config(run_dir: Path) -> tuple[TrainConfig, dict[str, Any]]:
 
 
 class Trainer:
-    """Owns one run: environments, replay, agent, logs. Use ``train()`` rather than this directly."""
+    """Owns one run: environments, replay, agent, logs. Use ``train()`` rather than this directly.
+
+    ``cfg`` is a config that ``resolve_task_settings`` returned (``train()`` resolves it once).
+    """
 
     def __init__(self, cfg: TrainConfig, run_dir: Path, resume: bool,
                  callback: Callable[[int], None] | None = None) -> None:
-        self.task, self.method, self.cfg = resolve_task_settings(cfg)
+        if not (cfg.action_repeat and cfg.batch_size):
+            raise ValueError("Trainer needs a resolved config: pass it through resolve_task_settings")
+        self.task, self.method, self.cfg = get_task(cfg.task), get_method(cfg.method), cfg
         self.run_dir, self.callback = run_dir, callback
         self.device = resolve_device(self.cfg.device)
         seeds = derived_seeds(self.cfg.seed)

@@ -99,8 +99,8 @@ def test_resume_restores_replay_and_agent(tmp_path):
     cfg = tiny_config("curl", steps=160)
     train(cfg, run)
     snap = load_snapshot(run / "snapshot.pt")
-    from cody_tools.train import Trainer
-    trainer = Trainer(cfg, run, resume=True)
+    from cody_tools.train import Trainer, resolve_task_settings
+    trainer = Trainer(resolve_task_settings(cfg)[2], run, resume=True)
     try:
         assert trainer.env_step == 160
         assert len(trainer.replay) == 20  # 160 env steps / action repeat 8
