@@ -50,7 +50,7 @@ def _method_label(cfg: dict, path: Path) -> str:
         src = Path(cfg["encoder_init"]).parent.name
         return f"transfer[{'finetuned' if not cfg.get('freeze_encoder', True) else 'frozen'} {src}]"
     method = _trained_as(cfg)
-    if path.name == "baseline" and path.parent.name.startswith("seed"):
+    if run_files.transfer_arm_of(path) == "baseline":
         return f"{method} (transfer baseline)"
     return method
 

@@ -47,6 +47,25 @@ def transfer_dir(src: str, dst: str, method: str, seed: int) -> Path:
     return ROOT / f"transfer-{src}-to-{dst}-{method}-seed{seed}"
 
 
+def transfer_arm(folder: Path, seed: int, arm: str) -> Path:
+    """``<transfer folder>/seed<N>/<arm>``: the run folder of one arm ("transfer" or "baseline")."""
+    return Path(folder) / f"seed{seed}" / arm
+
+
+def transfer_arm_of(path: Path) -> str | None:
+    """"transfer" or "baseline" when ``path`` is an arm of a transfer folder, else None."""
+    path = Path(path)
+    if path.name in ("transfer", "baseline") and path.parent.name.startswith("seed"):
+        return path.name
+    return None
+
+
+def arm_folders(folder: Path, arm: str) -> dict[int, Path]:
+    """Seed -> run folder of every ``seed<N>/<arm>`` under a transfer folder."""
+    return {int(p.parent.name[4:]): p for p in sorted(Path(folder).glob(f"seed*/{arm}"))
+            if p.parent.name[4:].isdigit() and p.is_dir()}
+
+
 def encoder_file(path: str | os.PathLike) -> Path:
     """The ``encoder.pt`` of a run folder, or ``path`` itself when it is a file."""
     path = Path(path)

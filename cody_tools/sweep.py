@@ -124,7 +124,7 @@ def train_one(cfg_dict: dict[str, Any], run_dir: str) -> dict[str, Any]:
     log = path / "sweep.log"
     with log.open("a") as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
         try:
-            resume = (path / "snapshot.pt").is_file()
+            resume = (path / runs.SNAPSHOT).is_file()
             train(cfg, path, resume=resume, force=not resume)
             return {"state": "done", "error": "", "log": str(log)}
         except Exception as exc:  # reported; the other runs go on

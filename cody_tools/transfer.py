@@ -114,18 +114,19 @@ def run_transfer(cfg: TransferConfig) -> TransferResult:
     base = make_config(cfg.preset, task=dst, method="pixel-sac", seed=cfg.seed, steps=cfg.steps,
                        progress=cfg.progress, **nets, **(cfg.overrides or {}))
     frozen = replace(base, encoder_init=str(ckpt.resolve()), freeze_encoder=not cfg.finetune)
-    seed_dir = run_dir / f"seed{cfg.seed}"
+    arm = {a: runs.transfer_arm(run_dir, cfg.seed, a) for a in ("transfer", "baseline")}
+    seed_dir = arm["transfer"].parent
     if seed_dir.exists() and not (cfg.resume or cfg.force):
         raise UsageError(f"run folder {seed_dir} already exists; pass --resume to continue it or --force to replace it")
     run_dir.mkdir(parents=True, exist_ok=True)
     runs.write_json(run_dir, runs.CONFIG, {"transfer": asdict(cfg), "checkpoint": str(ckpt),
                                            "source_method": enc.meta["method"]})
-    _train_arm(frozen, seed_dir / "transfer", cfg)
+    _train_arm(frozen, arm["transfer"], cfg)
     baseline_eval = None
     if baseline:
-        _train_arm(replace(base, method=baseline), seed_dir / "baseline", cfg)
-        baseline_eval = runs.read_eval(seed_dir / "baseline")
-    transfer_eval = runs.read_eval(seed_dir / "transfer")
+        _train_arm(replace(base, method=baseline), arm["baseline"], cfg)
+        baseline_eval = runs.read_eval(arm["baseline"])
+    transfer_eval = runs.read_eval(arm["transfer"])
     plot = transfer_png(run_dir, f"{src} -> {dst} ({cfg.method} encoder, {'finetuned' if cfg.finetune else 'frozen'})")
     return TransferResult(run_dir, transfer_eval, baseline_eval, plot,
                           summary_table(transfer_eval, baseline_eval, baseline or "pixel-sac"))
@@ -153,15 +154,16 @@ def summary_table(transfer_eval: list[dict], baseline_eval: list[dict] | None,
 def seed_curves(run_dir: Path, agent: str) -> dict[int, list[dict]]:
     """Eval tables of every ``seed<N>/<agent>/eval.csv`` under ``run_dir``."""
     out = {}
-    for path in sorted(Path(run_dir).glob(f"seed*/{agent}/{runs.EVAL_CSV}")):
-        out[int(path.parent.parent.name[4:])] = runs.read_eval(path.parent)
+    for seed, folder in runs.arm_folders(run_dir, agent).items():
+        if (folder / runs.EVAL_CSV).is_file():
+            out[seed] = runs.read_eval(folder)
     return out
 
 
 def baseline_method(run_dir: Path) -> str:
     """The method of the scratch baseline runs in ``run_dir`` (read off their config.json)."""
-    methods = sorted({runs.read_json(p.parent).get("method", "?")
-                      for p in Path(run_dir).glob(f"seed*/baseline/{runs.CONFIG}")})
+    methods = sorted({runs.read_json(p).get("method", "?") for p in runs.arm_folders(run_dir, "baseline").values()
+                      if (p / runs.CONFIG).is_file()})
     return "/".join(methods) or "pixel-sac"
 
 
