@@ -154,12 +154,29 @@ class Agent:
 
     # acting
     @torch.no_grad()
-    def act(self, obs: np.ndarray, deterministic: bool = False) -> np.ndarray:
-        """Action for one observation; the mean action when ``deterministic``."""
+    def encode(self, obs: np.ndarray) -> np.ndarray:
+        """The online encoder's latent of one observation, float32 ``(latent_dim,)``."""
         x = torch.as_tensor(obs, device=self.device).unsqueeze(0)
         with self._autocast():
-            mean, sample, _ = self.actor(self.encode_online(x))
+            return self.encode_online(x)[0].float().cpu().numpy()
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray, deterministic: bool = False, latent: np.ndarray | None = None) -> np.ndarray:
+        """Action for one observation (or its ``latent``, when given); the mean when ``deterministic``."""
+        with self._autocast():
+            if latent is None:
+                z = self.encode_online(torch.as_tensor(obs, device=self.device).unsqueeze(0))
+            else:
+                z = torch.as_tensor(latent, device=self.device).unsqueeze(0)
+            mean, sample, _ = self.actor(z)
         return (mean if deterministic else sample)[0].float().cpu().numpy()
+
+    @property
+    def caches_latents(self) -> bool:
+        """True when the update can train on cached latents: a frozen pixel encoder that no
+        objective and no augmentation touches, so each observation's latent never changes."""
+        return bool(self.cfg.freeze_encoder and self.spec.pixels and not self.spec.objectives
+                    and not self.spec.augment)
 
     # learning
     def _views(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
@@ -174,7 +191,11 @@ class Agent:
         return s1, s2, random_shift(batch.next_obs, pad)
 
     def _encode(self, batch: Batch) -> tuple[torch.Tensor, torch.Tensor | None, torch.Tensor]:
-        """One online pass and one target pass: (z1, z2 or None, z_next)."""
+        """One online pass and one target pass: (z1, z2 or None, z_next); none for cached latents."""
+        if batch.latent:
+            if not self.caches_latents:
+                raise ValueError("a batch of cached latents needs a frozen, unaugmented encoder")
+            return batch.obs, None, batch.next_obs
         s1, s2, nxt = self._views(batch)
         z1 = self.encode_online(s1)
         with torch.no_grad():

@@ -25,10 +25,11 @@ from .envs import get_task, make_env
 from .errors import UsageError
 from .options import option
 from .methods import METHODS, get_method
-from .replay import ReplayBuffer
+from .replay import Batch, ReplayBuffer
 
 BASELINE = "pixel-sac"
 REFERENCE = "cody[authors' passes]"
+FROZEN = "transfer[frozen, cached latents]"
 
 
 @dataclass
@@ -44,6 +45,7 @@ class BenchConfig:
                                         comma_list=True)
     reference: bool = option(True, "Also time CoDy with the authors' pass structure (3 online fwd, 3 target "
                              "fwd, 2 bwd), for the x authors' passes column.")
+    frozen: bool = option(True, "Also time the frozen-encoder transfer update on cached latents (no encoder pass).")
     batch: int = option(128, "Batch size of every update.")
     device: str = option("auto", "auto, cpu or cuda.")
     repeats: int = option(10, "Timed updates per method (after warm-up).")
@@ -168,11 +170,14 @@ def run_bench(cfg: BenchConfig, progress: Callable[[str], None] | None = None) -
 
     updates: dict[str, Callable[[], Any]] = {}
     passes: dict[str, tuple[int, int, int]] = {}
-    for label, method, overrides in variants(methods, cfg.encoder_updates, cfg.reference):
+    for label, method, overrides in variants(methods, cfg.encoder_updates, cfg.reference, cfg.frozen):
         spec = METHODS[method]
         tcfg = make_config("paper", task=task.name, method=method, amp=cfg.amp, compile=cfg.compile,
                            **{**cfg.overrides, **overrides})
-        if spec.pixels:
+        if label == FROZEN:
+            agent = Agent(tcfg, obs_shape, action_dim, device)
+            batch = _latent_batch(pixel_replay.sample(cfg.batch), agent)
+        elif spec.pixels:
             agent, batch = Agent(tcfg, obs_shape, action_dim, device), pixel_replay.sample(cfg.batch)
         else:
             agent = Agent(tcfg, state_shape, action_dim, device)
@@ -209,8 +214,15 @@ def run_bench(cfg: BenchConfig, progress: Callable[[str], None] | None = None) -
     }
 
 
-def variants(methods: list[str], encoder_updates: list[str],
-             reference: bool) -> list[tuple[str, str, dict[str, Any]]]:
+def _latent_batch(frames: Batch, agent: Agent) -> Batch:
+    """The batch a frozen-encoder transfer trains on: the encoder's latents, computed once."""
+    with torch.no_grad():
+        z, z_next = agent.encoder(frames.obs), agent.encoder(frames.next_obs)
+    return Batch(z, frames.action, frames.reward, frames.discount, z_next, latent=True)
+
+
+def variants(methods: list[str], encoder_updates: list[str], reference: bool,
+             frozen: bool = False) -> list[tuple[str, str, dict[str, Any]]]:
     """(label, method, config overrides) of every update to time.
 
     A method with an auxiliary loss appears once per encoder update: plain for ``separate``
@@ -225,13 +237,15 @@ def variants(methods: list[str], encoder_updates: list[str],
             out.append((m if u == "separate" else f"{m}[{u}]", m, {"encoder_update": u}))
     if reference and "cody" in methods:
         out.append((REFERENCE, "cody", {"encoder_update": "separate"}))
+    if frozen:
+        out.append((FROZEN, "pixel-sac", {"freeze_encoder": True}))
     return out
 
 
 def encoder_passes(agent: Agent) -> tuple[int, int, int]:
     """Batch-sized encoder passes one update of ``agent`` makes: (online forwards, target
     forwards, backwards). The target pass over a second view and the next obs is one call on 2B."""
-    if not agent.spec.pixels:
+    if not agent.spec.pixels or agent.caches_latents:
         return (0, 0, 0)
     second = bool({"mvmi", "curl"}.intersection(agent.spec.objectives))
     return (1, 1 + second, 1 + agent.separate)

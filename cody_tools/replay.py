@@ -38,6 +38,7 @@ class Batch:
     reward: torch.Tensor
     discount: torch.Tensor
     next_obs: torch.Tensor
+    latent: bool = False  # obs and next_obs are cached encoder latents (B, d), not observations
 
 
 def _check_min(name: str, value: int, minimum: int) -> None:
@@ -70,6 +71,7 @@ class ReplayBuffer:
         *,
         device: str | torch.device = "cpu",
         seed: int = 0,
+        latent_dim: int = 0,
     ) -> None:
         """Allocate the ring (``np.empty``: untouched pages cost no memory).
 
@@ -81,6 +83,9 @@ class ReplayBuffer:
             frame_stack: Items per observation ``k``, >= 1.
             device: Torch device that sampled batches are moved to.
             seed: Seed of the buffer's own numpy Generator (sampling).
+            latent_dim: > 0 keeps, beside each item, the latent of the stacked observation that
+                ends at it (a frozen encoder's output, given to ``start_episode`` and ``add``);
+                ``sample`` then returns latents instead of observations.
 
         Raises:
             ValueError: For an out-of-range argument.
@@ -105,6 +110,7 @@ class ReplayBuffer:
         self._action = np.empty((r, self._action_dim), dtype=np.float32)
         self._reward = np.empty((r,), dtype=np.float32)
         self._discount = np.empty((r,), dtype=np.float32)
+        self._latent = np.empty((r, int(latent_dim)), dtype=np.float32) if latent_dim > 0 else None
 
         self._n = 0  # absolute write counter
         self._first = 0  # oldest absolute index ever held (> 0 only after a load)
@@ -130,9 +136,10 @@ class ReplayBuffer:
     @property
     def nbytes(self) -> int:
         """Total bytes of all allocated arrays."""
+        latents = 0 if self._latent is None else self._latent.nbytes
         return self.estimate_nbytes(
             self._capacity, self._item_shape, self._item_dtype, self._action_dim, self._k
-        )
+        ) + latents
 
     @property
     def capacity(self) -> int:
@@ -165,16 +172,18 @@ class ReplayBuffer:
 
     # ---- writing ----------------------------------------------------------
 
-    def start_episode(self, item: np.ndarray) -> None:
+    def start_episode(self, item: np.ndarray, latent: np.ndarray | None = None) -> None:
         """Store the first item of an episode (the observation after reset).
 
         Args:
             item: Array of ``item_shape``.
+            latent: The latent of the observation (buffers made with ``latent_dim``).
         """
-        self._write(item, np.zeros(self._action_dim, np.float32), 0.0, 1.0, step=0)
+        self._write(item, np.zeros(self._action_dim, np.float32), 0.0, 1.0, step=0, latent=latent)
 
     def add(
-        self, action: np.ndarray, reward: float, discount: float, next_item: np.ndarray
+        self, action: np.ndarray, reward: float, discount: float, next_item: np.ndarray,
+        latent: np.ndarray | None = None,
     ) -> None:
         """Store one transition of the current episode.
 
@@ -183,16 +192,19 @@ class ReplayBuffer:
             reward: Reward received.
             discount: Discount of the next state (1.0 unless terminal).
             next_item: Item observed after the action.
+            latent: The latent of the observation ending at ``next_item`` (buffers made with
+                ``latent_dim``).
 
         Raises:
             RuntimeError: If no episode was started.
         """
         if self._episode_step < 0:
             raise RuntimeError("call start_episode() before add()")
-        self._write(next_item, action, reward, discount, step=self._episode_step + 1)
+        self._write(next_item, action, reward, discount, step=self._episode_step + 1, latent=latent)
 
     def _write(
-        self, item: np.ndarray, action: np.ndarray, reward: float, discount: float, *, step: int
+        self, item: np.ndarray, action: np.ndarray, reward: float, discount: float, *, step: int,
+        latent: np.ndarray | None = None,
     ) -> None:
         item = np.asarray(item)
         if item.shape != self._item_shape:
@@ -200,7 +212,11 @@ class ReplayBuffer:
         action = np.asarray(action, dtype=np.float32).reshape(-1)
         if action.shape != (self._action_dim,):
             raise ValueError(f"action must have {self._action_dim} values, got {action.size}")
+        if (self._latent is None) != (latent is None):
+            raise ValueError("give a latent with every item exactly when the buffer has latent_dim")
         slot = self._n % self._r
+        if self._latent is not None:
+            self._latent[slot] = np.asarray(latent, dtype=np.float32).reshape(-1)
         if self._n - self._r >= self._lo() and self._step[slot] == 0:
             self._starts -= 1  # evicting an episode start
         self._items[slot] = item
@@ -249,6 +265,8 @@ class ReplayBuffer:
         """
         _check_min("batch_size", batch_size, 1)
         a = self._draw(int(batch_size))
+        if self._latent is not None:
+            return self._latent_batch(a)
         k = self._k
         # Items a-k .. a, clamped to the episode start a - step[a]: obs = [:k], next = [1:].
         start = a - self._step[a % self._r]
@@ -263,6 +281,18 @@ class ReplayBuffer:
             reward=self._to_torch(self._reward[slot][:, None]),
             discount=self._to_torch(self._discount[slot][:, None]),
             next_obs=self._to_torch(np.ascontiguousarray(items[:, 1:]).reshape(flat)),
+        )
+
+    def _latent_batch(self, a: np.ndarray) -> Batch:
+        """Transitions ``a`` with the cached latents of obs (ending at a - 1) and next obs (at a)."""
+        slot = a % self._r
+        return Batch(
+            obs=self._to_torch(self._latent[(a - 1) % self._r]),
+            action=self._to_torch(self._action[slot]),
+            reward=self._to_torch(self._reward[slot][:, None]),
+            discount=self._to_torch(self._discount[slot][:, None]),
+            next_obs=self._to_torch(self._latent[slot]),
+            latent=True,
         )
 
     def _to_torch(self, array: np.ndarray) -> torch.Tensor:
@@ -310,6 +340,7 @@ class ReplayBuffer:
             "action": views(self._action),
             "reward": views(self._reward),
             "discount": views(self._discount),
+            **({"latent": views(self._latent)} if self._latent is not None else {}),
             "rng": self._rng.bit_generator.state,
         }
 
@@ -352,6 +383,10 @@ class ReplayBuffer:
         n = int(state["n"])
         fields = {"items": self._items, "step_in_episode": self._step, "action": self._action,
                   "reward": self._reward, "discount": self._discount}
+        if (self._latent is not None) != ("latent" in state):
+            raise ValueError("incompatible replay state: latents saved and expected differ")
+        if self._latent is not None:
+            fields["latent"] = self._latent
         # each field: a list of pieces, oldest first (or one tensor, as 0.1 wrote it)
         parts = {k: v if isinstance(v, (list, tuple)) else [v] for k, v in ((k, state[k]) for k in fields)}
         count = sum(int(t.shape[0]) for t in parts["items"])

@@ -132,10 +132,13 @@ class Trainer:
                       episode_length=self.cfg.episode_length)
         self.env = make_env(self.task, seed=seeds["train_env"], **env_kw)
         self.eval_env = make_env(self.task, seed=seeds["eval_env"], **env_kw)
+        self.agent = Agent(self.cfg, self.env.obs_shape, self.env.action_dim, self.device)
+        # a frozen encoder's latents never change: encode each observation once, on arrival
+        self.cache = self.agent.caches_latents
         self.replay = ReplayBuffer(self.cfg.replay_capacity, self.env.item_shape, self.env.item_dtype,
                                    self.env.action_dim, self.env.frame_stack, device=self.device,
-                                   seed=seeds["replay"])
-        self.agent = Agent(self.cfg, self.env.obs_shape, self.env.action_dim, self.device)
+                                   seed=seeds["replay"],
+                                   latent_dim=self.agent.encoder.latent_dim if self.cache else 0)
         if self.cfg.encoder_init:
             self._init_encoder(Path(self.cfg.encoder_init))
         self.action_rng = np.random.default_rng(seeds["train_env"])
@@ -239,10 +242,14 @@ class Trainer:
                 self.tb.add_scalar(name, value, self.env_step)
         self.episode += 1
 
-    def _act(self, obs: np.ndarray) -> np.ndarray:
+    def _latent(self, obs: np.ndarray) -> np.ndarray | None:
+        """The frozen encoder's latent of ``obs`` when latents are cached, else None."""
+        return self.agent.encode(obs) if self.cache else None
+
+    def _act(self, obs: np.ndarray, latent: np.ndarray | None = None) -> np.ndarray:
         if self.env_step < self.cfg.init_steps:
             return self.action_rng.uniform(self.env.action_low, self.env.action_high).astype(np.float32)
-        action = self.agent.act(obs).astype(np.float32)
+        action = self.agent.act(obs, latent=latent).astype(np.float32)
         if not np.isfinite(action).all():
             # a NaN in the networks shows here first: name the loss that caused it
             self.metrics.check_finite()
@@ -262,20 +269,23 @@ class Trainer:
             if self.env_step >= self.next_eval:
                 self._evaluate()
             step = self.env.reset()
-            self.replay.start_episode(step.item)
+            z = self._latent(step.obs)
+            self.replay.start_episode(step.item, z)
             ep_return, ep_t0, ep_start = 0.0, time.perf_counter(), self.env_step
             while self.env_step < cfg.steps:
-                action = self._act(step.obs)
+                action = self._act(step.obs, z)
                 step = self.env.step(action)
                 self.env_step += self.env.action_repeat
                 ep_return += step.reward
-                self.replay.add(action, step.reward, step.discount, step.item)
+                z = self._latent(step.obs)
+                self.replay.add(action, step.reward, step.discount, step.item, z)
                 if self.env_step >= cfg.init_steps:
                     acc.add(self.agent.update(self.replay.sample(cfg.batch_size)), self.env_step)
                 if step.last:
                     self._end_episode(ep_return, acc, ep_t0, self.env_step - ep_start)
                     step = self.env.reset()
-                    self.replay.start_episode(step.item)
+                    z = self._latent(step.obs)
+                    self.replay.start_episode(step.item, z)
                     ep_return, ep_t0, ep_start = 0.0, time.perf_counter(), self.env_step
                 if self.env_step >= self.next_eval:
                     acc.check_finite()

@@ -19,7 +19,8 @@ def test_bench_json_has_every_field():
                 "repeats", "sample_aug_ms", "env_step_ms", "methods"]:
         assert key in data, key
     assert data["device"] == "cpu" and data["batch"] == 4
-    assert set(data["methods"]) == {"cody", "cody[joint]", "cody[authors' passes]", "state-sac", "pixel-sac"}
+    assert set(data["methods"]) == {"cody", "cody[joint]", "cody[authors' passes]", "state-sac", "pixel-sac",
+                                    "transfer[frozen, cached latents]"}
     for stats in data["methods"].values():
         for k in ["update_ms_median", "update_ms_p25", "update_ms_p75", "update_ms_min",
                   "update_ms_max", "ratio_to_pixel_sac", "ratio_to_authors_passes"]:
@@ -28,7 +29,7 @@ def test_bench_json_has_every_field():
     assert data["methods"]["cody[authors' passes]"]["ratio_to_authors_passes"] == 1.0
     passes = {m: tuple(s["encoder_passes"].values()) for m, s in data["methods"].items()}
     assert passes == {"cody": (1, 2, 2), "cody[joint]": (1, 2, 1), "cody[authors' passes]": (3, 3, 2),
-                      "pixel-sac": (1, 1, 1), "state-sac": (0, 0, 0)}
+                      "pixel-sac": (1, 1, 1), "state-sac": (0, 0, 0), "transfer[frozen, cached latents]": (0, 0, 0)}
     assert data["env_step_ms"]["action_repeat"] == 8 and data["env_step_ms"]["ms_median"] > 0
     assert data["sample_aug_ms"]["ms_median"] > 0
 

@@ -126,16 +126,19 @@ def test_separate_with_aux_lr_zero_is_one_adam_step_on_the_critic_gradient():
     assert any(not torch.equal(a, b.detach()) for a, b in zip(encoder_state(agent), params))
 
 
+def update_and_gradients(agent: Agent, batch: Batch, seed: int):
+    """Update ``agent`` once; return its encoder's parameters before, and grad L_Q, grad L_aux there."""
+    ref = copy.deepcopy(agent)
+    torch.manual_seed(seed)
+    agent.update(batch)
+    critic_loss, aux_loss = losses_at(ref, batch, seed=seed)
+    params = list(ref.encoder.parameters())
+    return params, torch.autograd.grad(critic_loss, params, retain_graph=True), torch.autograd.grad(aux_loss, params)
+
+
 def test_separate_is_two_adam_steps_each_on_its_own_gradient():
     agent = make_agent("cody", critic_lr=1e-3, aux_lr=3e-4)
-    ref = copy.deepcopy(agent)
-    batch = make_batch(1)
-    torch.manual_seed(9)
-    agent.update(batch)
-    critic_loss, aux_loss = losses_at(ref, batch, seed=9)
-    params = list(ref.encoder.parameters())
-    g_q = torch.autograd.grad(critic_loss, params, retain_graph=True)
-    g_aux = torch.autograd.grad(aux_loss, params)
+    params, g_q, g_aux = update_and_gradients(agent, make_batch(1), seed=9)
     after_critic = adam_step(params, g_q, 1e-3)
     # the auxiliary optimiser's own Adam state: its first step is lr * g / (|g| + eps) per element
     expected = adam_step(after_critic, g_aux, 3e-4)
@@ -145,14 +148,7 @@ def test_separate_is_two_adam_steps_each_on_its_own_gradient():
 
 def test_joint_is_one_adam_step_on_the_scaled_sum():
     agent = make_agent("cody", encoder_update="joint", critic_lr=1e-3, aux_lr=1e-5)
-    ref = copy.deepcopy(agent)
-    batch = make_batch(2)
-    torch.manual_seed(3)
-    agent.update(batch)
-    critic_loss, aux_loss = losses_at(ref, batch, seed=3)
-    params = list(ref.encoder.parameters())
-    g_q = torch.autograd.grad(critic_loss, params, retain_graph=True)
-    g_aux = torch.autograd.grad(aux_loss, params)
+    params, g_q, g_aux = update_and_gradients(agent, make_batch(2), seed=3)
     summed = tuple(q + 1e-2 * a for q, a in zip(g_q, g_aux))
     # the gradient the update left on the encoder is the scaled sum (scale_grad in the update)
     for p, want in zip(agent.encoder.parameters(), summed):
