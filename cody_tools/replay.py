@@ -311,6 +311,14 @@ class ReplayBuffer:
         a, b = lo % r, n % r or r
         return [slice(a, b)] if a < b else [slice(a, r), slice(0, b)]
 
+    def _arrays(self) -> dict[str, np.ndarray]:
+        """The per-slot arrays a snapshot holds, by their key in ``state_dict``."""
+        arrays = {"items": self._items, "step_in_episode": self._step, "action": self._action,
+                  "reward": self._reward, "discount": self._discount}
+        if self._latent is not None:
+            arrays["latent"] = self._latent
+        return arrays
+
     def state_dict(self) -> dict[str, Any]:
         """The filled part of the buffer, oldest first, plus counters and RNG state.
 
@@ -323,10 +331,6 @@ class ReplayBuffer:
             with ``torch.load(..., weights_only=True)``.
         """
         pieces = self._pieces()
-
-        def views(array: np.ndarray) -> list[torch.Tensor]:
-            return [torch.from_numpy(array[p]) for p in pieces]
-
         return {
             "capacity": self._capacity,
             "item_shape": list(self._item_shape),
@@ -335,12 +339,7 @@ class ReplayBuffer:
             "frame_stack": self._k,
             "n": self._n,
             "episode_step": self._episode_step,
-            "items": views(self._items),
-            "step_in_episode": views(self._step),
-            "action": views(self._action),
-            "reward": views(self._reward),
-            "discount": views(self._discount),
-            **({"latent": views(self._latent)} if self._latent is not None else {}),
+            **{name: [torch.from_numpy(array[p]) for p in pieces] for name, array in self._arrays().items()},
             "rng": self._rng.bit_generator.state,
         }
 
@@ -381,12 +380,9 @@ class ReplayBuffer:
         if saved != mine:
             raise ValueError(f"incompatible replay state: saved {saved}, buffer {mine}")
         n = int(state["n"])
-        fields = {"items": self._items, "step_in_episode": self._step, "action": self._action,
-                  "reward": self._reward, "discount": self._discount}
-        if (self._latent is not None) != ("latent" in state):
+        fields = self._arrays()
+        if ("latent" in fields) != ("latent" in state):
             raise ValueError("incompatible replay state: latents saved and expected differ")
-        if self._latent is not None:
-            fields["latent"] = self._latent
         # each field: a list of pieces, oldest first (or one tensor, as 0.1 wrote it)
         parts = {k: v if isinstance(v, (list, tuple)) else [v] for k, v in ((k, state[k]) for k in fields)}
         count = sum(int(t.shape[0]) for t in parts["items"])

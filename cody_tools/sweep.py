@@ -18,7 +18,7 @@ from .envs import get_task
 from .errors import UsageError
 from .fileio import atomic_write_text
 from . import runs
-from .methods import METHODS, get_method
+from .methods import METHODS
 from .options import option
 from .train import resolve_task_settings
 
@@ -43,13 +43,10 @@ class SweepConfig:
 
     def validate(self) -> None:
         """Raise UsageError on the first bad option."""
-        for t in self.tasks:
-            get_task(t)
-        for m in self.methods:
-            get_method(m)
         if not self.tasks or not self.methods or not self.seeds:
             raise UsageError("a sweep needs at least one task, one method and one seed")
-        for t in self.tasks:  # unknown preset, field or bad value: an error before anything starts
+        # unknown task, method, preset, field or a bad value: an error before anything starts
+        for t in self.tasks:
             for m in self.methods:
                 resolve_task_settings(make_config(self.preset, task=t, method=m, steps=self.steps, **self.overrides))
         if self.cpus_per_run <= 0 or self.gpus_per_run < 0:

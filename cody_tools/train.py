@@ -69,6 +69,13 @@ def resolve_task_settings(cfg: TrainConfig) -> tuple[TaskSpec, MethodSpec, Train
     return task, method, cfg
 
 
+def _check_agrees(saved: TrainConfig, name: str, value: Any) -> None:
+    """A resumed run keeps its config: refuse ``name=value`` unless a resume may change it."""
+    if name not in RESUMABLE_FIELDS and getattr(saved, name) != value:
+        raise UsageError(f"cannot resume with {name}={value!r}: the run was started with "
+                         f"{name}={getattr(saved, name)!r}")
+
+
 def check_resume_config(saved: TrainConfig, cfg: TrainConfig,
                         legacy: Iterable[str] = ()) -> TrainConfig:
     """The saved config, with the fields a resume may change taken from ``cfg``.
@@ -76,11 +83,8 @@ def check_resume_config(saved: TrainConfig, cfg: TrainConfig,
     Fields named in ``legacy`` (absent from an older config.json) keep the saved run's value.
     """
     for name in saved.to_dict():
-        if name in legacy:
-            continue
-        if name not in RESUMABLE_FIELDS and getattr(saved, name) != getattr(cfg, name):
-            raise UsageError(f"cannot resume with {name}={getattr(cfg, name)!r}: the run was started "
-                             f"with {name}={getattr(saved, name)!r}")
+        if name not in legacy:
+            _check_agrees(saved, name, getattr(cfg, name))
     return replace(saved, **{n: getattr(cfg, n) for n in RESUMABLE_FIELDS})
 
 
@@ -100,9 +104,7 @@ def resume_config(run_dir: Path, explicit: dict[str, Any]) -> TrainConfig:
             raise UsageError(f"unknown config field '{name}'")
         if name in ("task", "method"):
             value = (get_task(value).name if name == "task" else get_method(value).name)
-        if name not in RESUMABLE_FIELDS and getattr(saved, name) != value:
-            raise UsageError(f"cannot resume with {name}={value!r}: the run was started with "
-                             f"{name}={getattr(saved, name)!r}")
+        _check_agrees(saved, name, value)
     return replace(saved, **{k: v for k, v in explicit.items() if k in RESUMABLE_FIELDS})
 
 
@@ -134,11 +136,10 @@ class Trainer:
         self.eval_env = make_env(self.task, seed=seeds["eval_env"], **env_kw)
         self.agent = Agent(self.cfg, self.env.obs_shape, self.env.action_dim, self.device)
         # a frozen encoder's latents never change: encode each observation once, on arrival
-        self.cache = self.agent.caches_latents
         self.replay = ReplayBuffer(self.cfg.replay_capacity, self.env.item_shape, self.env.item_dtype,
                                    self.env.action_dim, self.env.frame_stack, device=self.device,
                                    seed=seeds["replay"],
-                                   latent_dim=self.agent.encoder.latent_dim if self.cache else 0)
+                                   latent_dim=self.agent.encoder.latent_dim if self.agent.caches_latents else 0)
         if self.cfg.encoder_init:
             self._init_encoder(Path(self.cfg.encoder_init))
         self.action_rng = np.random.default_rng(seeds["train_env"])
@@ -244,7 +245,7 @@ class Trainer:
 
     def _latent(self, obs: np.ndarray) -> np.ndarray | None:
         """The frozen encoder's latent of ``obs`` when latents are cached, else None."""
-        return self.agent.encode(obs) if self.cache else None
+        return self.agent.encode(obs) if self.agent.caches_latents else None
 
     def _act(self, obs: np.ndarray, latent: np.ndarray | None = None) -> np.ndarray:
         if self.env_step < self.cfg.init_steps:
