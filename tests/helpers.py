@@ -26,3 +26,29 @@ def one_line_error(result, *needles: str) -> None:
     assert "Traceback" not in result.output
     for needle in needles:
         assert needle in lines[0], (needle, lines[0])
+
+
+class Interrupt(Exception):
+    """What ``interrupt_at`` raises to stop a training run mid-way."""
+
+
+def interrupt_at(step: int):
+    """A ``train(callback=...)`` that raises Interrupt once the run reaches env step ``step``."""
+    def callback(env_step: int) -> None:
+        if env_step >= step:
+            raise Interrupt
+    return callback
+
+
+def assert_lockstep_updates(a, batch_a, b, batch_b, seeds, rtol: float, atol: float) -> None:
+    """Update agents ``a`` and ``b`` under the same seeds; every metric must agree."""
+    import torch
+
+    for seed in seeds:
+        torch.manual_seed(seed)
+        ma = a.update(batch_a)
+        torch.manual_seed(seed)
+        mb = b.update(batch_b)
+        assert ma.keys() == mb.keys()
+        for k in ma:
+            torch.testing.assert_close(mb[k], ma[k], rtol=rtol, atol=atol, msg=k)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from helpers import TINY_NETS
+from helpers import TINY_NETS, assert_lockstep_updates
 
 from cody_tools.agent import Agent, scale_grad
 from cody_tools.config import make_config
@@ -291,14 +291,8 @@ def test_state_dict_round_trip_reproduces_acting_and_learning(method):
     b.load_state_dict(_through_bytes(a.state_dict()))
     assert b.num_updates == a.num_updates
     np.testing.assert_array_equal(a.act(obs, deterministic=True), b.act(obs, deterministic=True))
-    for step in range(2):  # num_updates 1 (critic only) and 2 (critic and actor)
-        torch.manual_seed(100 + step)
-        ma = a.update(batch)
-        torch.manual_seed(100 + step)
-        mb = b.update(batch)
-        assert ma.keys() == mb.keys()
-        for k in ma:
-            torch.testing.assert_close(mb[k], ma[k], rtol=0, atol=0, msg=k)
+    # num_updates 1 (critic only) and 2 (critic and actor)
+    assert_lockstep_updates(a, batch, b, batch, seeds=(100, 101), rtol=0, atol=0)
 
 
 # policy bounds -------------------------------------------------------------------------------------

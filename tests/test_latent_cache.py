@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from helpers import TINY_NETS, tiny_config
+from helpers import TINY_NETS, Interrupt, assert_lockstep_updates, interrupt_at, tiny_config
 
 from cody_tools.agent import Agent
 from cody_tools.checkpoints import load_snapshot
@@ -36,14 +36,8 @@ def test_cached_latent_update_equals_a_re_encoding_update():
     with torch.no_grad():
         latents = Batch(a.encoder(obs), action, reward, torch.ones(16, 1), a.encoder(nxt), latent=True)
     encoder = {k: v.clone() for k, v in a.encoder.state_dict().items()}
-    for step in range(3):  # update 0 steps the actor too, update 1 does not
-        torch.manual_seed(10 + step)
-        m_frames = a.update(frames)
-        torch.manual_seed(10 + step)
-        m_latents = b.update(latents)
-        assert m_frames.keys() == m_latents.keys()
-        for k in m_frames:
-            torch.testing.assert_close(m_latents[k], m_frames[k], rtol=1e-5, atol=1e-6, msg=k)
+    # update 0 steps the actor too, update 1 does not
+    assert_lockstep_updates(a, frames, b, latents, seeds=(10, 11, 12), rtol=1e-5, atol=1e-6)
     for name in ("critic", "actor"):
         for (k, pa), pb in zip(getattr(a, name).named_parameters(), getattr(b, name).parameters()):
             torch.testing.assert_close(pb, pa, rtol=1e-5, atol=1e-6, msg=f"{name}.{k}")
@@ -86,16 +80,8 @@ def test_frozen_transfer_run_caches_latents_and_resumes_with_them(smoke_run, tmp
     cfg = tiny_config("pixel-sac", steps=160, encoder_init=str(smoke_run / "encoder.pt"), freeze_encoder=True,
                       tensorboard=False)
     run = tmp_path / "frozen"
-
-    class Stop(Exception):
-        pass
-
-    def stop(step):
-        if step >= 120:
-            raise Stop
-
-    with pytest.raises(Stop):
-        train(cfg, run, callback=stop)
+    with pytest.raises(Interrupt):
+        train(cfg, run, callback=interrupt_at(120))
     assert seen and all(seen), "every update trained on cached latents"
     replay = load_snapshot(run / "snapshot.pt")["replay"]
     assert "latent" in replay and sum(p.shape[0] for p in replay["latent"]) == replay["n"]

@@ -19,7 +19,7 @@ from cody_tools.train import resolve_task_settings
 from cody_tools.errors import UsageError
 from cody_tools.report import make_report
 from cody_tools.sweep import SweepConfig, parse_seeds, run_sweep
-from helpers import TINY_NETS, tiny_config
+from helpers import TINY_NETS, Interrupt, interrupt_at, tiny_config
 
 TINY = dict(episode_length=80, init_steps=40, eval_every=160, eval_episodes=1, batch_size=8,
             replay_capacity=1000, tensorboard=False, **TINY_NETS)
@@ -50,16 +50,9 @@ def test_sweep_runs_then_skips_then_resumes(ray_local, tmp_path):
     # seed 2 was interrupted mid-way before the sweep: it must finish from its snapshot
     partial = root / "cartpole-swingup-pixel-sac-seed2"
 
-    class Stop(Exception):
-        pass
-
-    def stop(step):
-        if step >= 240:
-            raise Stop
-
-    with pytest.raises(Stop):
+    with pytest.raises(Interrupt):
         train(tiny_config("pixel-sac", seed=2, steps=320, eval_every=160, tensorboard=False), partial,
-              callback=stop)
+              callback=interrupt_at(240))
     assert json.loads((partial / "config.json").read_text())["steps"] == 320
     _, specs = run_sweep(sweep_cfg(root))
     assert [s.state for s in specs] == ["done", "done"], [s.error for s in specs]

@@ -13,7 +13,7 @@ import cody_tools
 from cody_tools import CheckpointError, NonFiniteLossError, UsageError, load_encoder, load_policy, train
 from cody_tools.checkpoints import load_snapshot
 from cody_tools.methods import METHODS
-from helpers import tiny_config
+from helpers import Interrupt, interrupt_at, tiny_config
 
 RUN_FILES = ["config.json", "train.csv", "eval.csv", "encoder.pt", "policy.pt", "snapshot.pt"]
 
@@ -58,17 +58,6 @@ def test_losses_are_logged_after_updates_start(tmp_path):
     # the first episode (env steps 0-80) overlaps the 40 random steps, then updates run
     for name in ["losses/critic", "losses/mvmi", "losses/tmi", "losses/pred", "losses/aux_total"]:
         assert all(r[name] != "" and abs(float(r[name])) < float("inf") for r in rows), name
-
-
-class Interrupt(Exception):
-    pass
-
-
-def interrupt_at(step: int):
-    def callback(env_step: int) -> None:
-        if env_step >= step:
-            raise Interrupt
-    return callback
 
 
 def test_resume_after_interruption_has_no_duplicate_rows(tmp_path):
