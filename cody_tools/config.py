@@ -152,6 +152,23 @@ def make_config(preset: str = "paper", **overrides: Any) -> TrainConfig:
     return TrainConfig(**values)
 
 
+def preset_of(data: dict[str, Any]) -> str:
+    """The preset whose settings a saved config has, its step budget aside, or ``custom``.
+
+    A preset's batch size of 0 means the task's own, so it is compared as that.
+    """
+    keys = sorted({k for values in PRESETS.values() for k in values} - {"steps"})
+    defaults = TrainConfig()
+    task = TASKS.get(data.get("task", ""))
+    for name, values in PRESETS.items():
+        want = {k: values.get(k, getattr(defaults, k)) for k in keys}
+        if want.get("batch_size") == 0 and task is not None:
+            want["batch_size"] = task.batch_size
+        if all(data.get(k) == v for k, v in want.items()):
+            return name
+    return "custom"
+
+
 def legacy_fields(data: dict[str, Any]) -> dict[str, Any]:
     """Fields a saved config lacks because it predates them, with the value that version used."""
     return {k: v for k, v in LEGACY_VALUES.items() if k not in data}

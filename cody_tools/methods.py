@@ -58,6 +58,21 @@ def get_method(name: str) -> MethodSpec:
     raise UsageError(f"unknown method '{name}'{hint} known methods: {', '.join(METHODS)}")
 
 
+def trained_as(cfg: dict) -> str:
+    """The method a saved run config really trained, as a label.
+
+    A config without ``encoder_update`` predates version 0.2: its ``pixel-sac`` shifted its
+    inputs, which is ``rad``, and its auxiliary methods used the joint update. Methods with an
+    auxiliary objective under the joint update are labelled ``<method>[joint]``.
+    """
+    method, legacy = cfg["method"], "encoder_update" not in cfg
+    if legacy and method == "pixel-sac":
+        return "rad"
+    if method in METHODS and METHODS[method].objectives and cfg.get("encoder_update", "joint") == "joint":
+        return f"{method}[joint]"
+    return method
+
+
 class Dynamics(nn.Module):
     """Action encoder psi, online transition model g and its EMA target g'."""
 

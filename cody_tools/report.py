@@ -15,7 +15,9 @@ from .errors import UsageError
 from .analysis.plots import mean_band, new_figure, save_figure
 from .fileio import atomic_write_text
 from . import runs as run_files
-from .methods import METHODS
+from .config import preset_of
+from .envs import TASKS
+from .methods import METHODS, trained_as
 from .options import option
 from .paper import PAPER_COMPUTE, paper_value
 
@@ -31,6 +33,7 @@ class Run:
     evals: list[tuple[int, float]]          # (env step, mean return)
     seconds_per_1k: float | None = None
     device: str = "unknown"
+    signature: dict[str, str] = field(default_factory=dict)   # settings that split a label's runs
 
 
 @dataclass
@@ -45,29 +48,63 @@ class Cell:
 
 
 def _method_label(cfg: dict, path: Path) -> str:
-    # a transfer run trains pixel-sac heads on a loaded encoder
+    # a transfer run trains pixel-sac heads on a loaded encoder: named by its source, not its folder
     if cfg.get("encoder_init"):
-        src = Path(cfg["encoder_init"]).parent.name
-        return f"transfer[{'finetuned' if not cfg.get('freeze_encoder', True) else 'frozen'} {src}]"
-    method = _trained_as(cfg)
+        mode = "finetuned" if not cfg.get("freeze_encoder", True) else "frozen"
+        return f"transfer[{mode} {_transfer_source(cfg, path)}]"
+    method = trained_as(cfg)
     if run_files.transfer_arm_of(path) == "baseline":
         return f"{method} (transfer baseline)"
     return method
 
 
-def _trained_as(cfg: dict) -> str:
-    """The method a run really trained: 0.1 configs (no ``encoder_update``) of ``pixel-sac``
-    augmented, which is ``rad``; auxiliary methods under the joint update are labelled so."""
-    method, legacy = cfg["method"], "encoder_update" not in cfg
-    if legacy and method == "pixel-sac":
-        return "rad"
-    if method in METHODS and METHODS[method].objectives and cfg.get("encoder_update", "joint") == "joint":
-        return f"{method}[joint]"
-    return method
+def _transfer_source(cfg: dict, path: Path) -> str:
+    """'<method> from <task>' of a transfer run's encoder: from its seed's transfer.json, else the
+    source run's config.json, else the source folder's name (``<task>-<method>[-seed<N>]``)."""
+    info = path.parent / run_files.TRANSFER_INFO
+    if run_files.transfer_arm_of(path) and info.is_file():
+        data = run_files.read_json(path.parent, run_files.TRANSFER_INFO)
+        if "source_task" in data and "source_method" in data:
+            return f"{data['source_method']} from {data['source_task']}"
+    src = Path(cfg["encoder_init"]).parent
+    if (src / run_files.CONFIG).is_file():
+        data = run_files.read_json(src)
+        if "task" in data and "method" in data:
+            return f"{trained_as(data)} from {data['task']}"
+    parsed = run_files.parse_run_name(src.name, TASKS, METHODS)
+    return f"{parsed[1]} from {parsed[0]}" if parsed else src.name
+
+
+def _signature(cfg: dict) -> dict[str, str]:
+    """The settings beside the method label that make two runs different experiments."""
+    sig = {"preset": preset_of(cfg)}
+    if cfg.get("method") in METHODS and METHODS[cfg["method"]].objectives:
+        sig["aux_lr"] = str(cfg.get("aux_lr", cfg.get("encoder_lr", "?")))
+    return sig
+
+
+def name_differences(runs: list[Run]) -> None:
+    """Runs of one (task, label) that differ in a signature setting never pool: each gets the
+    settings that differ added to its label, e.g. ``cody [preset=cpu]``."""
+    groups: dict[tuple[str, str], list[Run]] = defaultdict(list)
+    for r in runs:
+        groups[(r.task, r.method)].append(r)
+    for group in groups.values():
+        keys = sorted({k for r in group for k in r.signature})
+        differ = [k for k in keys if len({r.signature.get(k, "-") for r in group}) > 1]
+        for r in group if differ else ():
+            r.method += " [" + ", ".join(f"{k}={r.signature.get(k, '-')}" for k in differ) + "]"
+
+
+def base_label(label: str) -> str:
+    """A label without the settings ``name_differences`` added (for the paper's numbers)."""
+    return label.split(" [")[0]
 
 
 def find_runs(root: Path) -> list[Run]:
-    """Every folder under ``root`` that holds config.json and eval.csv."""
+    """Every folder under ``root`` that holds config.json and eval.csv, labelled so that one label
+    is one experiment: the method it really trained (``trained_as``), a transfer's source and
+    mode, and any preset or auxiliary learning rate in which runs of that label differ."""
     runs = []
     for evals in sorted(Path(root).rglob(run_files.EVAL_CSV)):
         folder = evals.parent
@@ -81,7 +118,8 @@ def find_runs(root: Path) -> list[Run]:
             if info.is_file() else "unknown"
         rows = [(r["step"], r["return_mean"]) for r in run_files.read_eval(folder)]
         runs.append(Run(folder, cfg["task"], _method_label(cfg, folder), int(cfg.get("seed", 0)),
-                        rows, run_files.seconds_per_1k(folder), device))
+                        rows, run_files.seconds_per_1k(folder), device, _signature(cfg)))
+    name_differences(runs)
     return runs
 
 
@@ -144,7 +182,7 @@ def table_markdown(tab: dict, steps: list[int], paper: bool) -> str:
         for s in steps:
             row.append(_fmt(cells[s]))
             if paper:
-                pv = paper_value(task, method, s)
+                pv = paper_value(task, base_label(method), s)
                 row.append(f"{pv[0]:.0f} +- {pv[1]:.0f}" if pv else "")
         lines.append("| " + " | ".join(row) + " |")
     if any(c.missing for cells in tab.values() for c in cells.values()):
@@ -159,7 +197,7 @@ def table_csv(tab: dict, steps: list[int]) -> str:
     w.writerow(["task", "method", "step", "mean", "se", "n_seeds", "n_runs", "missing", "paper_mean", "paper_se"])
     for (task, method), cells in tab.items():
         for s in steps:
-            c, pv = cells[s], paper_value(task, method, s)
+            c, pv = cells[s], paper_value(task, base_label(method), s)
             w.writerow([task, method, s, "" if c.mean is None else c.mean, "" if c.se is None else c.se,
                         c.n, c.wanted, ";".join(c.missing), pv[0] if pv else "", pv[1] if pv else ""])
     return buf.getvalue()

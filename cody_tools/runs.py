@@ -11,7 +11,9 @@ import csv
 import io
 import json
 import os
+import re
 import shutil
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -22,6 +24,8 @@ from .fileio import atomic_write_text
 ROOT = Path("checkpoints")
 CONFIG, RUN_INFO, TRAIN_CSV, EVAL_CSV = "config.json", "run_info.json", "train.csv", "eval.csv"
 ENCODER, POLICY, SNAPSHOT = "encoder.pt", "policy.pt", "snapshot.pt"
+# what one seed of a transfer folder transferred (its source, mode and options): seed<N>/transfer.json
+TRANSFER_INFO = "transfer.json"
 TRAIN_COLUMNS = ["step", "episode", "episode_return", "wall_time", "steps_per_s"]
 EVAL_COLUMNS = ["step", "return_mean", "return_std", "episodes", "wall_time"]
 
@@ -32,6 +36,15 @@ def run_name(task: str, method: str, seed: int) -> str:
     return f"{task}-{method}-seed{seed}"
 
 
+def parse_run_name(name: str, tasks: Iterable[str], methods: Iterable[str]) -> tuple[str, str] | None:
+    """(task, method) of a folder named ``<task>-<method>`` or ``<task>-<method>-seed<N>``, else None."""
+    name = re.sub(r"-seed\d+$", "", name)
+    for task in sorted(tasks, key=len, reverse=True):
+        if name.startswith(task + "-") and name[len(task) + 1:] in set(methods):
+            return task, name[len(task) + 1:]
+    return None
+
+
 def run_dir(task: str, method: str, seed: int, root: str | os.PathLike = ROOT) -> Path:
     """``<root>/<task>-<method>-seed<N>``, where ``cody train`` writes by default."""
     return Path(root) / run_name(task, method, seed)
@@ -40,6 +53,11 @@ def run_dir(task: str, method: str, seed: int, root: str | os.PathLike = ROOT) -
 def shipped_dir(task: str, method: str) -> Path:
     """``checkpoints/<task>-<method>``: a run folder shipped with the repository."""
     return ROOT / f"{task}-{method}"
+
+
+def shipped_encoders(task: str, methods: Iterable[str]) -> dict[str, Path]:
+    """Method -> ``checkpoints/<task>-<method>/encoder.pt`` of every shipped encoder of ``task``."""
+    return {m: shipped_dir(task, m) / ENCODER for m in methods if (shipped_dir(task, m) / ENCODER).is_file()}
 
 
 def transfer_dir(src: str, dst: str, method: str, seed: int) -> Path:

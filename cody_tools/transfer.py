@@ -9,6 +9,7 @@ from .checkpoints import LoadedEncoder, load_encoder
 from .config import PRESETS, make_config
 from .options import option
 from .envs import get_task
+from .methods import METHODS, trained_as
 from .errors import UsageError
 from .analysis.plots import mean_band, new_figure, save_figure
 from . import runs
@@ -87,8 +88,11 @@ def check_pair(cfg: TransferConfig) -> tuple[str, str, Path, LoadedEncoder]:
                          "the frozen encoder has never seen that scene. Pass --allow-cross-domain to try anyway")
     path = runs.encoder_file(cfg.ckpt) if cfg.ckpt else runs.trained_or_shipped_encoder(src.name, cfg.method, cfg.seed)
     if not path.is_file():
+        shipped = runs.shipped_encoders(src.name, METHODS)
+        where = "; shipped for {}: {}".format(src.name, ", ".join(
+            f"--method {m} ({p})" for m, p in shipped.items())) if shipped else ""
         raise UsageError(f"no encoder checkpoint at {path}; make it with: cody train --task {src.name} "
-                         f"--method {cfg.method} --seed {cfg.seed}")
+                         f"--method {cfg.method} --seed {cfg.seed}{where}")
     enc = load_encoder(path)
     if enc.meta["arch"]["type"] != "pixel":
         raise UsageError(f"{path} is a {enc.meta['method']} checkpoint: it has no pixel encoder to transfer")
@@ -101,8 +105,9 @@ def run_transfer(cfg: TransferConfig) -> TransferResult:
     """Train SAC heads on ``dst`` over the frozen ``src`` encoder, and (by default) pixel-sac from scratch.
 
     Layout: ``<run_dir>/seed<N>/transfer/`` and ``<run_dir>/seed<N>/baseline/`` are ordinary run
-    folders (same rules, resume and files as `cody train`); ``<run_dir>/transfer.png`` shows
-    every seed present in ``run_dir`` (mean and 95% band).
+    folders (same rules, resume and files as `cody train`); ``<run_dir>/seed<N>/transfer.json``
+    records the source (task, method, checkpoint) and the options of that seed, which `cody report`
+    reads; ``<run_dir>/transfer.png`` shows every seed present in ``run_dir`` (mean and 95% band).
     """
     cfg.validate()
     src, dst, ckpt, enc = check_pair(cfg)
@@ -118,9 +123,10 @@ def run_transfer(cfg: TransferConfig) -> TransferResult:
     seed_dir = arm["transfer"].parent
     if seed_dir.exists() and not (cfg.resume or cfg.force):
         raise UsageError(f"run folder {seed_dir} already exists; pass --resume to continue it or --force to replace it")
-    run_dir.mkdir(parents=True, exist_ok=True)
-    runs.write_json(run_dir, runs.CONFIG, {"transfer": asdict(cfg), "checkpoint": str(ckpt),
-                                           "source_method": enc.meta["method"]})
+    seed_dir.mkdir(parents=True, exist_ok=True)
+    runs.write_json(seed_dir, runs.TRANSFER_INFO, {
+        "transfer": asdict(cfg), "checkpoint": str(ckpt), "source_task": src,
+        "source_method": trained_as({**enc.meta.get("config", {}), "method": enc.meta["method"]}), "mode": "finetuned" if cfg.finetune else "frozen"})
     _train_arm(frozen, arm["transfer"], cfg)
     baseline_eval = None
     if baseline:

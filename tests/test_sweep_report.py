@@ -125,8 +125,8 @@ def test_sweep_rejects_bad_grids(tmp_path):
 
 
 def write_run(root: Path, task: str, method: str, seed: int, evals: list[tuple[int, float]],
-              wall: float = 50.0, **config) -> None:
-    run = root / f"{task}-{method}-seed{seed}"
+              wall: float = 50.0, folder: Path | None = None, **config) -> Path:
+    run = folder or root / f"{task}-{method}-seed{seed}"
     run.mkdir(parents=True)
     config = {"task": task, "method": method, "seed": seed, "encoder_update": "separate", **config}
     (run / "config.json").write_text(json.dumps({k: v for k, v in config.items() if v is not None}))
@@ -139,6 +139,7 @@ def write_run(root: Path, task: str, method: str, seed: int, evals: list[tuple[i
         w = csv.writer(f)
         w.writerow(["step", "episode", "episode_return", "wall_time", "steps_per_s"])
         w.writerow([evals[-1][0], 0, 0.0, wall, 0.0])
+    return run
 
 
 def test_report_means_and_standard_errors(tmp_path):
@@ -185,6 +186,81 @@ def test_report_labels_what_old_runs_really_trained(tmp_path):
     res = make_report(root, [100_000], tmp_path / "out")
     labels = {r["method"]: int(r["n_seeds"]) for r in rows(res.table_csv)}
     assert labels == {"rad": 2, "cody[joint]": 1, "curl[joint]": 1, "non-mv": 1}
+
+
+def write_transfer_seed(root: Path, seed: int, evals, baseline_evals, src_folder: Path,
+                        info: dict | None, freeze: bool = True) -> None:
+    seed_dir = root / f"seed{seed}"
+    write_run(root, "cartpole-swingup", "pixel-sac", seed, evals, folder=seed_dir / "transfer",
+              encoder_init=str(src_folder / "encoder.pt"), freeze_encoder=freeze)
+    write_run(root, "cartpole-swingup", "pixel-sac", seed, baseline_evals, folder=seed_dir / "baseline")
+    if info is not None:
+        (seed_dir / "transfer.json").write_text(json.dumps(info))
+
+
+def test_report_pools_transfer_seeds_whatever_their_source_folder(tmp_path):
+    root = tmp_path / "runs"
+    finals = {1: 700.0, 2: 760.0, 3: 610.0}
+    # three seeds, each from its own source run: one records its source in transfer.json, one
+    # points at a source folder holding config.json, one only at a folder named <task>-<method>-seed<N>
+    src2 = tmp_path / "elsewhere" / "my-source"
+    src2.mkdir(parents=True)
+    (src2 / "config.json").write_text(json.dumps({"task": "cartpole-balance", "method": "cody",
+                                                  "encoder_update": "separate"}))
+    sources = {1: tmp_path / "gone" / "anything", 2: src2, 3: tmp_path / "gone" / "cartpole-balance-cody-seed3"}
+    infos = {1: {"source_task": "cartpole-balance", "source_method": "cody"}, 2: None, 3: None}
+    for seed in (1, 2, 3):
+        write_transfer_seed(root / "transfer-cartpole", seed, [(0, 100), (100_000, finals[seed])],
+                            [(0, 20), (100_000, 200.0 + seed)], sources[seed], infos[seed])
+    # a finetuned run is another experiment, and so is a transfer from a joint-update source
+    write_transfer_seed(root / "finetuned", 1, [(0, 100), (100_000, 900)], [(0, 20), (100_000, 250)],
+                        sources[3], None, freeze=False)
+    old_src = tmp_path / "old-source"
+    old_src.mkdir()
+    (old_src / "config.json").write_text(json.dumps({"task": "cartpole-balance", "method": "cody"}))
+    write_transfer_seed(root / "old", 1, [(0, 100), (100_000, 500)], [(0, 20), (100_000, 260)], old_src, None)
+    write_run(root, "cartpole-swingup", "pixel-sac", 1, [(0, 10), (100_000, 300)])  # from scratch
+    res = make_report(root, [100_000], tmp_path / "out")
+    table = {r["method"]: r for r in rows(res.table_csv)}
+    frozen = table["transfer[frozen cody from cartpole-balance]"]
+    vals = list(finals.values())
+    mean = sum(vals) / 3
+    assert frozen["n_seeds"] == "3"
+    assert float(frozen["mean"]) == pytest.approx(mean)
+    assert float(frozen["se"]) == pytest.approx(math.sqrt(sum((v - mean) ** 2 for v in vals) / 2 / 3))
+    assert table["transfer[finetuned cody from cartpole-balance]"]["n_seeds"] == "1"
+    assert table["transfer[frozen cody[joint] from cartpole-balance]"]["mean"] == "500.0"
+    assert float(table["pixel-sac (transfer baseline)"]["mean"]) == pytest.approx((201 + 202 + 203 + 250 + 260) / 5)
+    assert table["pixel-sac"]["mean"] == "300.0"
+    assert set(table) == {"transfer[frozen cody from cartpole-balance]", "transfer[finetuned cody from cartpole-balance]",
+                          "transfer[frozen cody[joint] from cartpole-balance]", "pixel-sac (transfer baseline)",
+                          "pixel-sac"}
+
+
+def test_report_never_pools_runs_of_different_settings(tmp_path):
+    root = tmp_path / "runs"
+    cpu = dict(batch_size=64, replay_capacity=100_000, init_steps=1000, eval_every=5000, eval_episodes=5)
+    evals = [(0, 10), (100_000, 500)]
+    write_run(root, "cartpole-swingup", "cody", 1, evals, aux_lr=0.001, **cpu)
+    write_run(root, "cartpole-swingup", "cody", 2, evals, aux_lr=0.001, **cpu)
+    write_run(root, "cartpole-swingup", "cody", 3, evals, aux_lr=0.0003, **cpu)
+    write_run(root, "cartpole-swingup", "cody", 4, evals, aux_lr=0.001, **{**cpu, "batch_size": 32})
+    # pixel-sac has no auxiliary learning rate: its value does not split it; presets do
+    write_run(root, "cartpole-swingup", "pixel-sac", 1, evals, aux_lr=0.001, **cpu)
+    write_run(root, "cartpole-swingup", "pixel-sac", 2, evals, aux_lr=0.0003, **cpu)
+    res = make_report(root, [100_000], tmp_path / "out")
+    labels = {r["method"]: int(r["n_seeds"]) for r in rows(res.table_csv)}
+    assert labels == {"cody [aux_lr=0.001, preset=cpu]": 2, "cody [aux_lr=0.0003, preset=cpu]": 1,
+                      "cody [aux_lr=0.001, preset=custom]": 1, "pixel-sac": 2}
+    assert res.table_md.read_text().count("784 +- 18") == 3  # the paper's CoDy row beside each
+
+
+def test_shipped_transfer_results_remake_their_table(tmp_path):
+    shipped = Path(__file__).resolve().parents[1] / "docs" / "results" / "transfer-cartpole"
+    res = make_report(shipped, [50_000, 100_000], tmp_path / "report")
+    for name in ("table.md", "table.csv", "compute.md"):
+        assert (tmp_path / "report" / name).read_text() == (shipped / "report" / name).read_text(), name
+    assert [p.name for p in res.curves] == ["curves_cartpole-swingup.png"]
 
 
 def test_report_errors_and_cli(tmp_path):

@@ -123,16 +123,31 @@ def test_cli_training_options_reach_both_agents_and_are_recorded(smoke_run, tmp_
     for arm in ("transfer", "baseline"):
         cfg = json.loads((out / "seed1" / arm / "config.json").read_text())
         assert (cfg["critic_lr"], cfg["batch_size"], cfg["hidden_dim"]) == (0.0005, 8, 32), arm
-    recorded = json.loads((out / "config.json").read_text())["transfer"]["overrides"]
+    info = json.loads((out / "seed1" / "transfer.json").read_text())
+    recorded = info["transfer"]["overrides"]
     assert recorded["critic_lr"] == 0.0005 and "latent_dim" not in recorded
+    assert (info["source_task"], info["source_method"], info["mode"]) == ("cartpole-swingup", "cody", "frozen")
+    # a second seed records its own options beside the first's, which stay as they were
+    assert runner.invoke(app, args + ["--seed", "2", "--critic-lr", "0.0002"]).exit_code == 0
+    assert json.loads((out / "seed1" / "transfer.json").read_text()) == info
+    assert json.loads((out / "seed2" / "transfer.json").read_text())["transfer"]["seed"] == 2
+    assert not (out / "config.json").exists()
     one_line_error(runner.invoke(app, args[:7] + ["--aug-pad=-1"]), "aug_pad must be zero or more, got -1")
     one_line_error(runner.invoke(app, args[:7] + ["--preset", "fast"]), "unknown preset 'fast'")
 
 
 def test_missing_default_checkpoint_prints_train_command(tmp_path, monkeypatch):
     monkeypatch.chdir(tmp_path)
-    with pytest.raises(UsageError, match="cody train --task walker-walk --method cody --seed 3"):
+    with pytest.raises(UsageError, match="cody train --task walker-walk --method cody --seed 3$"):
         check_pair(TransferConfig(src="walker-walk", dst="walker-run", seed=3))
+    # where a source ships for another method, the error names it too
+    shipped = Path("checkpoints/cartpole-balance-cody/encoder.pt")
+    shipped.parent.mkdir(parents=True)
+    shipped.write_bytes(b"")
+    with pytest.raises(UsageError) as err:
+        check_pair(TransferConfig(src="cartpole-balance", dst="cartpole-swingup", method="curl"))
+    assert "cody train --task cartpole-balance --method curl --seed 1" in str(err.value)
+    assert f"shipped for cartpole-balance: --method cody ({shipped})" in str(err.value)
 
 
 def test_existing_transfer_folder_is_not_overwritten(smoke_run, tmp_path):
