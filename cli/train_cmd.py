@@ -9,7 +9,7 @@ from typing import Any, Optional
 import typer
 
 from cody_tools import runs
-from cody_tools.config import PRESETS, TrainConfig, make_config
+from cody_tools.config import PRESET_NOTES, PRESETS, TrainConfig, make_config
 from cody_tools.envs import get_task
 from cody_tools.train import RESUMABLE_FIELDS, resume_config, train
 
@@ -59,6 +59,8 @@ def train_command(
     typer.echo(f"policy checkpoint:  {result.policy_path}")
     typer.echo(f"logs: {result.run_dir / 'train.csv'}, {result.run_dir / 'eval.csv'}, "
                f"tensorboard --logdir {result.run_dir / 'tb'}")
+    if not resume and preset in PRESET_NOTES:
+        typer.echo(PRESET_NOTES[preset])
 
 
 def register(app: typer.Typer) -> None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import typer
 
+from cody_tools.config import PRESET_NOTES
 from cody_tools.transfer import PAPER_PAIRS, TransferConfig, run_transfer
 
 from .common import config_command
@@ -24,6 +25,8 @@ def transfer_command(cfg: TransferConfig) -> None:
     typer.echo(result.summary)
     typer.echo(f"curves: {result.plot}")
     typer.echo(f"runs:   {result.run_dir}")
+    if cfg.preset in PRESET_NOTES:
+        typer.echo(PRESET_NOTES[cfg.preset])
 
 
 transfer_command.__doc__ = transfer_command.__doc__.replace(

@@ -112,6 +112,12 @@ PRESETS: dict[str, dict[str, Any]] = {
     },
 }
 
+# said at the end of a run made with the preset: what its numbers can and cannot be read as
+PRESET_NOTES: dict[str, str] = {
+    "smoke": "smoke preset: a pipeline check (a few thousand env steps, small batch), not a result; "
+             "use --preset cpu or paper for numbers",
+}
+
 FIELD_NAMES = tuple(f.name for f in dataclasses.fields(TrainConfig))
 ENCODER_UPDATES = ("separate", "joint")
 # what a config.json written before a field existed meant by it (the behaviour of that version)

@@ -63,8 +63,10 @@ def test_train_then_refuse_to_overwrite(tmp_path):
     result = invoke(*tiny_args(run))
     assert result.exit_code == 0, result.output
     assert f"encoder checkpoint: {run / 'encoder.pt'}" in result.output
+    assert "pipeline check" not in result.output  # the paper preset's run
     one_line_error(invoke(*tiny_args(run)), str(run), "--force", "--resume")
-    assert invoke(*tiny_args(run), "--force").exit_code == 0
+    smoke = invoke(*tiny_args(run), "--force", "--preset", "smoke")
+    assert smoke.exit_code == 0 and "smoke preset: a pipeline check" in smoke.output
 
 
 def test_help_lists_config_fields():

@@ -14,6 +14,9 @@ from cody_tools.checkpoints import load_dynamics, load_encoder, load_policy
 from cody_tools.config import config_from_dict, make_config
 from cody_tools.envs import make_env
 from cody_tools.evaluate import run_episode
+from cody_tools.envs import TASKS
+from cody_tools.methods import METHODS
+from cody_tools.runs import parse_run_name
 
 ROOT = Path(__file__).resolve().parent.parent / "checkpoints"
 SHIPPED = {"cartpole-balance-cody": "cody", "cartpole-balance-pixel-sac": "pixel-sac",
@@ -43,7 +46,7 @@ def test_shipped_encoder_metadata(name, method):
     folder = ROOT / name
     enc = load_encoder(folder / "encoder.pt")
     cfg = json.loads((folder / "config.json").read_text())
-    assert enc.meta["task"] == "cartpole-balance" and enc.meta["method"] == method
+    assert (enc.meta["task"], enc.meta["method"]) == parse_run_name(name, TASKS, METHODS) == (cfg["task"], method)
     assert enc.meta["config"] == cfg, "encoder.pt's config differs from config.json"
     assert cfg["steps"] == enc.meta["env_step"], "the checkpoint is not the end of its run"
     assert tuple(enc.meta["obs_shape"]) == (9, 84, 84)
@@ -94,3 +97,10 @@ def test_shipped_policy_balances_the_pole(name):
     random_level = 400.0  # uniform random actions score about 300 on cartpole-balance
     assert np.mean(returns) > random_level
     assert np.mean(returns) > 0.8 * final, f"returns {returns} fall far below the logged {final:.0f}"
+
+
+def test_every_shipped_folder_is_checked_here():
+    # run folders that cody train and cody transfer write end in -seed<N>; the shipped ones do not
+    found = {p.name for p in ROOT.iterdir() if p.is_dir() and (p / "config.json").is_file()
+             and parse_run_name(p.name, TASKS, METHODS) and not p.name[-1].isdigit()}
+    assert found == set(SHIPPED)

@@ -128,7 +128,9 @@ def test_cli_training_options_reach_both_agents_and_are_recorded(smoke_run, tmp_
     assert recorded["critic_lr"] == 0.0005 and "latent_dim" not in recorded
     assert (info["source_task"], info["source_method"], info["mode"]) == ("cartpole-swingup", "cody", "frozen")
     # a second seed records its own options beside the first's, which stay as they were
-    assert runner.invoke(app, args + ["--seed", "2", "--critic-lr", "0.0002"]).exit_code == 0
+    assert "pipeline check" not in result.output
+    second = runner.invoke(app, args + ["--seed", "2", "--critic-lr", "0.0002", "--preset", "smoke"])
+    assert second.exit_code == 0 and "smoke preset: a pipeline check" in second.output
     assert json.loads((out / "seed1" / "transfer.json").read_text()) == info
     assert json.loads((out / "seed2" / "transfer.json").read_text())["transfer"]["seed"] == 2
     assert not (out / "config.json").exists()
