@@ -14,7 +14,11 @@ def markov_command(cfg: MarkovConfig) -> None:
     """Prediction error, Markov gap, state probes and the own model's error, with 95% intervals."""
     result = run_markov(cfg)
     typer.echo(format_table(result.rows))
-    typer.echo(f"\nregressor: {cfg.model}; intervals: 95% bootstrap over held-out episodes")
+    policies = sorted({r["policy"] for r in result.rows})
+    typer.echo(f"\nrollouts: {cfg.episodes} episodes of {'; '.join(policies)}")
+    typer.echo(f"regressor: {cfg.model}; intervals: 95% bootstrap over the held-out episodes")
+    for line in result.warnings:
+        typer.echo(f"warning: {line}", err=True)
     typer.echo(f"table: {result.json_path}")
     typer.echo(f"plot:  {result.png_path}")
 

@@ -39,7 +39,7 @@ def test_rollouts_have_aligned_fields_and_true_latents(smoke_run):
 
 def test_rollouts_are_cached_and_deterministic(smoke_run):
     a = collect(smoke_run, episodes=2, seed=9, policy="random", show_progress=False)
-    path = cache_path(smoke_run / "encoder.pt", "random", 2, 9)
+    path = cache_path(smoke_run / "encoder.pt", None, 2, 9)
     assert path.is_file()
     b = collect(smoke_run, episodes=2, seed=9, policy="random", use_cache=False, show_progress=False)
     for name in ["latents", "actions", "rewards", "qpos", "frames"]:

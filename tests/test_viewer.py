@@ -296,7 +296,7 @@ def test_build_state_shares_rollouts_across_checkpoints(smoke_run, tmp_path):
     cfg = BrowseConfig([str(smoke_run), str(other / "encoder.pt")], episodes=2, seed=4, projection="pca",
                        policy="random", show_progress=False)
     st = build_state(cfg)
-    assert cache_path(smoke_run / "encoder.pt", "random", 2, 4).is_file()   # the shared rollout cache
+    assert cache_path(smoke_run / "encoder.pt", None, 2, 4).is_file()   # the shared rollout cache
     ro = collect(smoke_run, episodes=2, seed=4, policy="random", show_progress=False)
     np.testing.assert_array_equal(st.views[0].latents, ro.latents)
     np.testing.assert_allclose(st.views[1].latents, encode_rollouts(ro, load_encoder(other / "encoder.pt")),

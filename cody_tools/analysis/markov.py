@@ -14,33 +14,54 @@ import numpy as np
 from ..errors import UsageError
 
 MODELS = ("ridge", "mlp")
-TEST_FRACTION = 0.3
+TEST_FRACTION = 1 / 3
+MIN_INTERVAL_EPISODES = 5   # fewer held-out episodes: no interval, the estimate alone
 BOOTSTRAP = 1000
 _EPS = 1e-12
 RIDGE_ALPHAS = tuple(10.0 ** k for k in range(-6, 4))
+CV_FOLDS = 5                # grouped folds (by episode) that choose the ridge penalty
+MLP_EPOCHS, MLP_PATIENCE = 200, 10
+MLP_VALIDATION = 0.2        # share of the training episodes that early-stops the MLP
 
 
 @dataclass
 class Interval:
-    """A figure with its 95% bootstrap interval over held-out episodes."""
+    """A figure, its 95% bootstrap interval over held-out episodes, and how many there were.
+
+    ``low``, ``high`` and ``median`` (of the bootstrap) are None with fewer than
+    ``MIN_INTERVAL_EPISODES`` held-out episodes: resampling 2 or 3 episodes gives back their own
+    values, not an interval. A percentile interval need not contain ``value``.
+    """
 
     value: float
-    low: float
-    high: float
+    low: float | None
+    high: float | None
+    episodes: int = 0
+    median: float | None = None
 
-    def as_dict(self) -> dict[str, float]:
-        return {"value": self.value, "low": self.low, "high": self.high}
+    def as_dict(self) -> dict[str, float | int | None]:
+        return {"value": self.value, "low": self.low, "high": self.high, "median": self.median,
+                "episodes": self.episodes}
+
+
+def episodes_for(heldout: int, test_fraction: float = TEST_FRACTION) -> int:
+    """The fewest episodes whose split holds out at least ``heldout`` of them."""
+    n = 2
+    while min(max(1, int(round(test_fraction * n))), n - 2) < heldout:
+        n += 1
+    return n
 
 
 # data layout
 def split_episodes(episode_ids: np.ndarray, seed: int = 0,
                    test_fraction: float = TEST_FRACTION) -> tuple[np.ndarray, np.ndarray]:
-    """Train and test episode ids: a seeded shuffle, at least one episode on each side."""
+    """Train and test episode ids: a seeded shuffle, at least one test episode and two training
+    episodes (the regressors' penalties are chosen by cross-validation over training episodes)."""
     eps = np.unique(episode_ids)
-    if len(eps) < 2:
-        raise UsageError(f"need at least 2 episodes to hold some out, got {len(eps)}")
+    if len(eps) < 3:
+        raise UsageError(f"need at least 3 episodes (2 to fit on, 1 to hold out), got {len(eps)}")
     order = np.random.default_rng(seed).permutation(eps)
-    n_test = min(max(1, int(round(test_fraction * len(eps)))), len(eps) - 1)
+    n_test = min(max(1, int(round(test_fraction * len(eps)))), len(eps) - 2)
     return np.sort(order[n_test:]), np.sort(order[:n_test])
 
 
@@ -66,28 +87,81 @@ def design(z: np.ndarray, a: np.ndarray, rows: np.ndarray, history: int) -> np.n
 
 
 # regressors
-def make_regressor(model: str, seed: int) -> Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
-    """``fit_predict(X_train, Y_train, X_test) -> Y_hat`` for ``ridge`` or ``mlp`` (standardised inputs)."""
+def make_regressor(model: str, seed: int) -> Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
+    """``fit_predict(X_train, Y_train, groups, X_test) -> Y_hat`` for ``ridge`` or ``mlp``.
+
+    Inputs and targets are standardised on the training rows. Whatever is tuned is tuned by
+    episode (``groups``: the episode of each training row), never by frame, since neighbouring
+    frames are near-duplicates: ridge picks its penalty by grouped K-fold cross-validation over
+    the training episodes; the MLP early-stops on whole training episodes held out from its fit.
+    """
     if model not in MODELS:
         raise UsageError(f"unknown model '{model}'; choose one of: {', '.join(MODELS)}")
 
-    def fit_predict(xtr: np.ndarray, ytr: np.ndarray, xte: np.ndarray) -> np.ndarray:
-        from sklearn.linear_model import RidgeCV
-        from sklearn.neural_network import MLPRegressor
-        from sklearn.pipeline import make_pipeline
-        from sklearn.preprocessing import StandardScaler
-
-        if model == "ridge":
-            # the penalty is chosen by leave-one-out: a fixed one would swamp small errors
-            est = RidgeCV(alphas=RIDGE_ALPHAS)
-        else:
-            est = MLPRegressor(hidden_layer_sizes=(128, 128), max_iter=200, early_stopping=True,
-                               random_state=seed)
-        pipe = make_pipeline(StandardScaler(), est)
-        pipe.fit(xtr, ytr[:, 0] if ytr.shape[1] == 1 else ytr)
-        return np.asarray(pipe.predict(xte)).reshape(len(xte), -1)
+    def fit_predict(xtr: np.ndarray, ytr: np.ndarray, groups: np.ndarray, xte: np.ndarray) -> np.ndarray:
+        ymean, ystd = ytr.mean(axis=0), ytr.std(axis=0)
+        ystd = np.where(ystd > _EPS, ystd, 1.0)
+        fit = ridge_grouped if model == "ridge" else mlp_grouped
+        predict = fit(xtr, (ytr - ymean) / ystd, np.asarray(groups), seed)
+        return predict(xte) * ystd + ymean
 
     return fit_predict
+
+
+def ridge_grouped(x: np.ndarray, y: np.ndarray, groups: np.ndarray, seed: int = 0):
+    """Ridge on standardised inputs, its penalty chosen from ``RIDGE_ALPHAS`` by grouped K-fold
+    (mean squared error over held-out groups). Returns ``predict``; ``predict.alpha`` is the penalty."""
+    from sklearn.linear_model import Ridge
+    from sklearn.model_selection import GridSearchCV, GroupKFold
+    from sklearn.pipeline import make_pipeline
+    from sklearn.preprocessing import StandardScaler
+
+    folds = min(CV_FOLDS, len(np.unique(groups)))
+    if folds < 2:
+        raise UsageError("need at least 2 training episodes to choose the penalty by episode")
+    search = GridSearchCV(make_pipeline(StandardScaler(), Ridge()), {"ridge__alpha": list(RIDGE_ALPHAS)},
+                          cv=GroupKFold(n_splits=folds), scoring="neg_mean_squared_error")
+    search.fit(x, y, groups=groups)
+
+    def predict(xte: np.ndarray) -> np.ndarray:
+        return np.asarray(search.predict(xte)).reshape(len(xte), -1)
+
+    predict.alpha = search.best_params_["ridge__alpha"]
+    return predict
+
+
+def mlp_grouped(x: np.ndarray, y: np.ndarray, groups: np.ndarray, seed: int = 0):
+    """A (128, 128) MLP trained epoch by epoch, stopped where its error on held-out training
+    episodes (``MLP_VALIDATION`` of them, at least one) stopped falling; the best epoch's weights."""
+    from sklearn.neural_network import MLPRegressor
+    from sklearn.preprocessing import StandardScaler
+
+    eps = np.unique(groups)
+    if len(eps) < 2:
+        raise UsageError("need at least 2 training episodes to early-stop on whole episodes")
+    rng = np.random.default_rng(seed + 1)
+    val = np.isin(groups, rng.choice(eps, max(1, int(round(MLP_VALIDATION * len(eps)))), replace=False))
+    scale = StandardScaler().fit(x[~val])
+    xt, xv, yt, yv = scale.transform(x[~val]), scale.transform(x[val]), y[~val], y[val]
+    net = MLPRegressor(hidden_layer_sizes=(128, 128), random_state=seed)
+    best, best_weights, waited = np.inf, None, 0
+    for _ in range(MLP_EPOCHS):
+        net.partial_fit(xt, yt[:, 0] if yt.shape[1] == 1 else yt)
+        loss = float(((net.predict(xv).reshape(len(xv), -1) - yv) ** 2).mean())
+        if loss < best:
+            best, waited = loss, 0
+            best_weights = ([w.copy() for w in net.coefs_], [b.copy() for b in net.intercepts_])
+        else:
+            waited += 1
+            if waited >= MLP_PATIENCE:
+                break
+    net.coefs_, net.intercepts_ = best_weights
+
+    def predict(xte: np.ndarray) -> np.ndarray:
+        return np.asarray(net.predict(scale.transform(xte))).reshape(len(xte), -1)
+
+    predict.epochs = net.n_iter_
+    return predict
 
 
 # errors and their bootstrap
@@ -104,17 +178,20 @@ def normalised_error(y: np.ndarray, yhat: np.ndarray) -> float:
     return float((mse[keep] / y.var(axis=0)[keep]).mean())
 
 
-def _bootstrap(rows_ep: np.ndarray, stat: Callable[[np.ndarray], float], seed: int) -> tuple[float, float]:
-    """95% percentile interval of ``stat(row_mask_indices)`` resampling held-out episodes."""
+def _bootstrap(rows_ep: np.ndarray, stat: Callable[[np.ndarray], float], value: float, seed: int) -> Interval:
+    """``value`` with the 95% percentile interval and median of ``stat(rows)`` over resampled
+    held-out episodes; no interval with fewer than ``MIN_INTERVAL_EPISODES`` of them."""
     eps = np.unique(rows_ep)
+    if len(eps) < MIN_INTERVAL_EPISODES:
+        return Interval(value, None, None, len(eps))
     groups = [np.flatnonzero(rows_ep == e) for e in eps]
     rng = np.random.default_rng(seed + 7919)
     values = []
     for _ in range(BOOTSTRAP):
         pick = rng.integers(0, len(groups), len(groups))
         values.append(stat(np.concatenate([groups[i] for i in pick])))
-    lo, hi = np.percentile(values, [2.5, 97.5])
-    return float(lo), float(hi)
+    lo, med, hi = np.percentile(values, [2.5, 50, 97.5])
+    return Interval(value, float(lo), float(hi), len(eps), float(med))
 
 
 @dataclass
@@ -127,7 +204,7 @@ class _Fit:
 def _fit_heldout(x: np.ndarray, y: np.ndarray, rows_ep: np.ndarray, train_eps: np.ndarray,
                  model: str, seed: int) -> _Fit:
     tr = np.isin(rows_ep, train_eps)
-    yhat = make_regressor(model, seed)(x[tr], y[tr], x[~tr])
+    yhat = make_regressor(model, seed)(x[tr], y[tr], rows_ep[tr], x[~tr])
     return _Fit(y[~tr], yhat, rows_ep[~tr])
 
 
@@ -179,7 +256,7 @@ def prediction_error_interval(z, a, episode_ids, *, model: str = "ridge", seed: 
 
 def _error_interval(fit: _Fit, seed: int) -> Interval:
     stat = lambda i: normalised_error(fit.y[i], fit.yhat[i])  # noqa: E731
-    return Interval(normalised_error(fit.y, fit.yhat), *_bootstrap(fit.rows_ep, stat, seed))
+    return _bootstrap(fit.rows_ep, stat, normalised_error(fit.y, fit.yhat), seed)
 
 
 def markov_gap_interval(z, a, episode_ids, *, history: int = 2, model: str = "ridge", seed: int = 0) -> Interval:
@@ -195,7 +272,7 @@ def markov_gap_interval(z, a, episode_ids, *, history: int = 2, model: str = "ri
         return _gap(normalised_error(hist.y[i], hist.yhat[i]), normalised_error(now.y[i], now.yhat[i]))
 
     value = _gap(normalised_error(hist.y, hist.yhat), normalised_error(now.y, now.yhat))
-    return Interval(value, *_bootstrap(now.rows_ep, stat, seed))
+    return _bootstrap(now.rows_ep, stat, value, seed)
 
 
 def r2(y: np.ndarray, yhat: np.ndarray) -> float:
@@ -216,7 +293,7 @@ def state_probe_intervals(z: np.ndarray, states: dict[str, np.ndarray], episode_
     for name, y in targets.items():
         fit = _fit_heldout(z, y, ep, train_eps, "ridge", seed)
         stat = lambda i, f=fit: r2(f.y[i], f.yhat[i])  # noqa: E731
-        out[name] = Interval(r2(fit.y, fit.yhat), *_bootstrap(fit.rows_ep, stat, seed))
+        out[name] = _bootstrap(fit.rows_ep, stat, r2(fit.y, fit.yhat), seed)
     return out
 
 

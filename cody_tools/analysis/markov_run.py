@@ -14,11 +14,12 @@ from ..checkpoints import LoadedEncoder, load_dynamics, load_encoder
 from ..errors import UsageError
 from ..fileio import atomic_write_text
 from ..runs import encoder_file
-from .markov import (MODELS, Interval, markov_gap_interval, own_model_error_interval,
-                     prediction_error_interval, state_probe_intervals)
+from .markov import (MIN_INTERVAL_EPISODES, MODELS, Interval, episodes_for, markov_gap_interval,
+                     own_model_error_interval, prediction_error_interval, split_episodes, state_probe_intervals)
 from .plots import new_figure, save_figure
 from ..options import option
-from .rollouts import POLICIES, Rollouts, collect, encode_rollouts, require_pixels
+from .rollouts import (Rollouts, check_policy, collect, describe_policy, encode_rollouts, require_pixels,
+                       resolve_policy)
 
 METRIC_LABELS = {
     "prediction_error": "prediction error (0 best)",
@@ -37,10 +38,16 @@ class MarkovConfig:
     """Options of ``run_markov`` (and `cody markov`)."""
 
     checkpoints: list[str] = option(..., "encoder.pt files (or run folders); one task or several.", argument=True)
-    episodes: int = option(10, "Episodes to roll out; 30% are held out for the metrics.")
+    episodes: int = option(30, f"Episodes to roll out; a third are held out for the metrics (30: 10 held out; "
+                           f"fewer than {MIN_INTERVAL_EPISODES} held out print no interval). "
+                           "A cartpole episode takes about 5 s on 2 CPU cores, a walker one about 20 s.")
     history: int = option(2, "Past steps the history regressor of the Markov gap sees.")
-    model: str = option("ridge", f"Regressor: {', '.join(MODELS)} (ridge: penalty by leave-one-out).")
-    policy: str | None = option(None, f"{' or '.join(POLICIES)} (default: trained when the first checkpoint has policy.pt).")
+    model: str = option("ridge", f"Regressor: {', '.join(MODELS)} (ridge: penalty by grouped CV over episodes; "
+                        "mlp: early stopping on held-out episodes).")
+    policy: str | None = option(None, "What acts in the rollouts: random, trained (the first checkpoint's "
+                                "policy.pt), or a policy.pt / run folder. Default: random when several "
+                                "checkpoints are compared (no compared encoder drives the actions), the "
+                                "checkpoint's own policy when it is alone.")
     seed: int = option(0, "Seed of rollouts, split and bootstrap.")
     out: str | None = option(None, "Output folder (default: <first run folder>/analysis).")
     show_progress: bool = option(True, "Show a progress bar while rolling out.", cli=False)
@@ -53,10 +60,9 @@ class MarkovConfig:
             raise UsageError(f"unknown model '{self.model}'; choose one of: {', '.join(MODELS)}")
         if self.history < 1:
             raise UsageError(f"history must be at least 1, got {self.history}")
-        if self.episodes < 2:
-            raise UsageError(f"episodes must be at least 2 (some are held out), got {self.episodes}")
-        if self.policy is not None and self.policy not in POLICIES:
-            raise UsageError(f"unknown policy '{self.policy}'; choose {' or '.join(POLICIES)}")
+        if self.episodes < 3:
+            raise UsageError(f"episodes must be at least 3 (2 to fit on, 1 held out), got {self.episodes}")
+        check_policy(self.policy)
 
 
 @dataclass
@@ -66,6 +72,7 @@ class MarkovResult:
     rows: list[dict[str, Any]] = field(default_factory=list)
     json_path: Path | None = None
     png_path: Path | None = None
+    warnings: list[str] = field(default_factory=list)   # one line each, for the terminal
 
 
 def _own_model_predictions(path: Path, z: np.ndarray, actions: np.ndarray) -> np.ndarray | None:
@@ -105,9 +112,32 @@ def _group_by_task(paths: list[Path]) -> dict[str, list[tuple[Path, LoadedEncode
     return groups
 
 
+def rollout_policy(group: list[Path], policy: str | None) -> tuple[Path | None, str | None]:
+    """The policy.pt of a task's rollouts (None: random actions) and a warning when a compared
+    encoder drives the actions: its view of each frame then reaches every regressor through them."""
+    if policy is None and len(group) > 1:
+        return None, None
+    chosen = resolve_policy(group[0], policy)
+    drivers = [p for p in group if chosen is not None and chosen.resolve() == (p.parent / "policy.pt").resolve()]
+    if len(group) > 1 and drivers:
+        return chosen, (f"the rollouts come from {chosen}, which acts on the latents of the compared encoder "
+                        f"{drivers[0]}: the actions carry its view to every regressor, so the comparison "
+                        "favours it; drop --policy for random actions")
+    return chosen, None
+
+
+def _interval_warning(heldout: int, episodes: int) -> str | None:
+    if heldout >= MIN_INTERVAL_EPISODES:
+        return None
+    return (f"only {heldout} held-out episode{'s' if heldout != 1 else ''} of {episodes}: no intervals "
+            f"(estimates only); ask for --episodes {episodes_for(MIN_INTERVAL_EPISODES)} or more for "
+            f"{MIN_INTERVAL_EPISODES} held-out episodes, 30 for 10")
+
+
 def run_markov(cfg: MarkovConfig) -> MarkovResult:
-    """Collect rollouts once per task (with the first checkpoint's policy), encode them with
-    every checkpoint of that task, measure, and write markov.json and markov.png.
+    """Collect rollouts once per task (random actions when several checkpoints are compared, the
+    checkpoint's own policy when it is alone, or ``cfg.policy``), encode them with every checkpoint
+    of that task, measure, and write markov.json and markov.png.
 
     Raises:
         UsageError: bad options or a state-sac checkpoint. CheckpointError: unreadable files.
@@ -117,12 +147,18 @@ def run_markov(cfg: MarkovConfig) -> MarkovResult:
     result = MarkovResult()
     for task, group in _group_by_task(paths).items():
         first = group[0][0]
-        ro = collect(first, episodes=cfg.episodes, policy=cfg.policy, seed=cfg.seed,
-                     show_progress=cfg.show_progress)
+        policy, warning = rollout_policy([p for p, _ in group], cfg.policy)
+        result.warnings += [warning] if warning else []
+        ro = collect(first, episodes=cfg.episodes, policy="random" if policy is None else str(policy),
+                     seed=cfg.seed, show_progress=cfg.show_progress)
+        heldout = len(split_episodes(ro.episodes, cfg.seed)[1])
+        note = _interval_warning(heldout, cfg.episodes)
+        result.warnings += [note] if note and note not in result.warnings else []
         for p, enc in group:
             z = ro.latents if p == first else encode_rollouts(ro, enc)
             row = measure(p, enc.meta, ro, z, cfg)
-            row.update(policy_from=str(first), episodes=cfg.episodes, model=cfg.model, history=cfg.history)
+            row.update(policy=describe_policy(policy), episodes=cfg.episodes, heldout_episodes=heldout,
+                       model=cfg.model, history=cfg.history)
             result.rows.append(row)
     out = Path(cfg.out) if cfg.out else paths[0].parent / "analysis"
     result.json_path = atomic_write_text(out / "markov.json", json.dumps(result.rows, indent=2) + "\n")
@@ -134,19 +170,37 @@ def _label(row: dict[str, Any]) -> str:
     return f"{Path(row['checkpoint']).parent.name} ({row['method']})"
 
 
+def format_value(m: dict[str, Any] | None) -> str:
+    """'0.123 [0.100, 0.150]', the estimate alone where there is no interval, 'n/a' for no figure."""
+    if m is None:
+        return "n/a"
+    if m["low"] is None:
+        return f"{m['value']:.3f}"
+    return f"{m['value']:.3f} [{m['low']:.3f}, {m['high']:.3f}]"
+
+
+TABLE_KEYS = ["prediction_error", "markov_gap", "r2_qpos", "r2_qvel", "own_model_error"]
+
+
 def format_table(rows: list[dict[str, Any]]) -> str:
-    """Markdown table: one row per checkpoint, each figure with its 95% interval."""
-    keys = ["prediction_error", "markov_gap", "r2_qpos", "r2_qvel", "own_model_error"]
-    head = "| checkpoint | task | method | step | " + " | ".join(METRIC_LABELS[k] for k in keys) + " |"
-    lines = [head, "|" + "---|" * (4 + len(keys))]
+    """Markdown table: one row per checkpoint, each figure with its 95% interval and, beside them,
+    the number of held-out episodes the intervals are over."""
+    head = ("| checkpoint | task | method | step | held-out episodes | "
+            + " | ".join(METRIC_LABELS[k] for k in TABLE_KEYS) + " |")
+    lines = [head, "|" + "---|" * (5 + len(TABLE_KEYS))]
     for r in rows:
-        cells = []
-        for k in keys:
-            m = r["metrics"][k]
-            cells.append("n/a" if m is None else f"{m['value']:.3f} [{m['low']:.3f}, {m['high']:.3f}]")
+        cells = [format_value(r["metrics"][k]) for k in TABLE_KEYS]
         lines.append(f"| {Path(r['checkpoint']).parent.name} | {r['task']} | {r['method']} | {r['env_step']} | "
-                     + " | ".join(cells) + " |")
+                     f"{r['heldout_episodes']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def error_bar(m: dict[str, Any] | None) -> tuple[float, float]:
+    """Lengths below and above the estimate of its interval, clipped at 0 (a percentile interval
+    need not contain the estimate); (0, 0) without an interval."""
+    if m is None or m["low"] is None:
+        return 0.0, 0.0
+    return max(0.0, m["value"] - m["low"]), max(0.0, m["high"] - m["value"])
 
 
 def markov_png(rows: list[dict[str, Any]], path: Path) -> Path:
@@ -160,10 +214,10 @@ def markov_png(rows: list[dict[str, Any]], path: Path) -> Path:
         for k in keys:
             m = r["metrics"][k]
             v = np.nan if m is None else m["value"]
-            shown = m is not None and abs(v) <= Y_CLIP
+            below, above = error_bar(m) if m is not None and abs(v) <= Y_CLIP else (0.0, 0.0)
             vals.append(v)
-            lo.append(v - m["low"] if shown else 0)
-            hi.append(m["high"] - v if shown else 0)
+            lo.append(below)
+            hi.append(above)
         x = np.arange(len(keys)) + (i - (len(rows) - 1) / 2) * width
         ax.bar(x, np.clip(vals, -Y_CLIP, Y_CLIP), width, yerr=[lo, hi], capsize=3, label=_label(r))
         for xi, v in zip(x, vals):
@@ -172,7 +226,10 @@ def markov_png(rows: list[dict[str, Any]], path: Path) -> Path:
     ax.set_ylim(-0.2, Y_CLIP * 1.08)
     ax.set_xticks(np.arange(len(keys)), [METRIC_LABELS[k] for k in keys], fontsize=8)
     ax.axhline(0, color="black", linewidth=0.5)
-    ax.set_title(f"Markov metrics on held-out episodes ({rows[0]['model']} regressors, 95% intervals)")
+    heldout = sorted({r.get("heldout_episodes", 0) for r in rows})
+    bars = "95% intervals" if heldout[0] >= MIN_INTERVAL_EPISODES else "no intervals below 5 held-out episodes"
+    ax.set_title(f"Markov metrics on {'/'.join(map(str, heldout))} held-out episodes "
+                 f"({rows[0]['model']} regressors, {bars})", fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()
     return save_figure(fig, path)

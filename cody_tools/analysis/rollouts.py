@@ -53,17 +53,43 @@ class Rollouts:
             return cls(**{f.name: data[f.name] for f in fields(cls)})
 
 
-def resolve_policy(encoder_path: Path, policy: str | None) -> str:
-    """``trained`` when the run folder has policy.pt, else ``random``; check an explicit choice."""
-    has_policy = (encoder_path.parent / POLICY).is_file()
+def policy_file(path: str | os.PathLike) -> Path:
+    """The ``policy.pt`` of a run folder, or ``path`` itself when it is a file."""
+    path = Path(path)
+    return path / POLICY if path.is_dir() else path
+
+
+def check_policy(policy: str | None) -> None:
+    """Refuse a ``--policy`` that is neither trained, random nor a policy.pt (or its run folder)."""
+    if policy is None or policy in POLICIES:
+        return
+    if not policy_file(policy).is_file():
+        raise UsageError(f"--policy {policy}: not 'trained', 'random', or an existing policy.pt or "
+                         "run folder holding one")
+
+
+def resolve_policy(encoder_path: Path, policy: str | None) -> Path | None:
+    """The policy.pt whose deterministic actions drive the rollouts, or None for uniform random actions.
+
+    ``policy``: None (the run folder's own policy.pt when it exists, else random), ``trained``
+    (the run folder's own, which must exist), ``random``, or a policy.pt or run folder.
+    """
+    own = Path(encoder_path).parent / POLICY
     if policy is None:
-        return "trained" if has_policy else "random"
-    if policy not in POLICIES:
-        raise UsageError(f"unknown policy '{policy}'; choose trained or random")
-    if policy == "trained" and not has_policy:
-        raise UsageError(f"--policy trained needs {encoder_path.parent / POLICY}, which does not "
-                         "exist; use --policy random")
-    return policy
+        return own if own.is_file() else None
+    if policy == "random":
+        return None
+    if policy == "trained":
+        if not own.is_file():
+            raise UsageError(f"--policy trained needs {own}, which does not exist; use --policy random")
+        return own
+    check_policy(policy)
+    return policy_file(policy)
+
+
+def describe_policy(policy: Path | None) -> str:
+    """'random actions' or 'policy <path> (deterministic)': what made the rollouts."""
+    return "random actions" if policy is None else f"policy {policy} (deterministic)"
 
 
 def require_pixels(enc: LoadedEncoder, path: Path) -> None:
@@ -80,13 +106,14 @@ def _file_digest(path: Path) -> str:
     return h.hexdigest()
 
 
-def cache_path(encoder_path: Path, policy: str, episodes: int, seed: int) -> Path:
-    """Where the rollouts of this checkpoint, policy, episode count and seed are cached."""
+def cache_path(encoder_path: Path, policy: Path | None, episodes: int, seed: int) -> Path:
+    """Where the rollouts of this checkpoint, policy (None: random), episode count and seed are cached."""
     key = _file_digest(encoder_path)
-    if policy == "trained":
-        key += _file_digest(encoder_path.parent / POLICY)
-    digest = hashlib.sha256(f"{key}-{policy}-{episodes}-{seed}-v{CACHE_VERSION}".encode()).hexdigest()[:16]
-    return encoder_path.parent / "analysis" / "cache" / f"rollouts-{policy}-{episodes}ep-seed{seed}-{digest}.npz"
+    name = "random" if policy is None else "trained"
+    if policy is not None:
+        key += _file_digest(policy)
+    digest = hashlib.sha256(f"{key}-{name}-{episodes}-{seed}-v{CACHE_VERSION}".encode()).hexdigest()[:16]
+    return encoder_path.parent / "analysis" / "cache" / f"rollouts-{name}-{episodes}ep-seed{seed}-{digest}.npz"
 
 
 def _run_episodes(enc: LoadedEncoder, act: Callable[[np.ndarray], np.ndarray] | None, episodes: int,
@@ -129,7 +156,8 @@ def collect(checkpoint: str | os.PathLike, *, episodes: int = 5, policy: str | N
         checkpoint: encoder.pt, or the run folder holding it.
         episodes: number of episodes.
         policy: ``trained`` (the run folder's policy.pt, deterministic actions), ``random``
-            (uniform actions) or None (trained when policy.pt exists, else random).
+            (uniform actions), a policy.pt or run folder (its deterministic actions), or None
+            (trained when policy.pt exists, else random).
         seed: seed of the environment and of random actions.
         use_cache: read and write ``<run>/analysis/cache/`` (keyed by checkpoint contents,
             policy, episodes and seed).
@@ -137,7 +165,8 @@ def collect(checkpoint: str | os.PathLike, *, episodes: int = 5, policy: str | N
 
     Raises:
         CheckpointError: not a readable cody checkpoint.
-        UsageError: a state-sac checkpoint, a bad policy choice, or episodes < 1.
+        UsageError: a state-sac checkpoint, a bad policy choice, a policy of another task or
+            observation shape, or episodes < 1.
     """
     path = encoder_file(checkpoint)
     if episodes < 1:
@@ -149,8 +178,11 @@ def collect(checkpoint: str | os.PathLike, *, episodes: int = 5, policy: str | N
     if use_cache and cache.is_file():
         return Rollouts.from_npz(cache)
     act = None
-    if policy == "trained":
-        pol = load_policy(path.parent / POLICY)
+    if policy is not None:
+        pol = load_policy(policy)
+        if pol.meta["task"] != enc.meta["task"] or tuple(pol.meta["obs_shape"]) != tuple(enc.meta["obs_shape"]):
+            raise UsageError(f"policy {policy} acts on {pol.meta['task']} {tuple(pol.meta['obs_shape'])}, "
+                             f"the encoder {path} sees {enc.meta['task']} {tuple(enc.meta['obs_shape'])}")
         act = lambda obs: pol.act(obs, deterministic=True)  # noqa: E731
     rollouts = _run_episodes(enc, act, episodes, seed, show_progress)
     if use_cache:

@@ -16,7 +16,7 @@ from .coloring import COLORINGS, LABELS, color_values
 from .grid import grid_snap
 from .plots import grid_image, save_png, scatter_png
 from ..options import option
-from .rollouts import POLICIES, collect
+from .rollouts import check_policy, collect
 
 
 
@@ -32,7 +32,7 @@ class TsneConfig:
     seed: int = option(0, "Seed of rollouts and t-SNE.")
     color: str = option("reward", f"Scatter colouring: {', '.join(COLORINGS)}.")
     out: str | None = option(None, "Output folder (default: <run folder>/analysis).")
-    policy: str | None = option(None, f"{' or '.join(POLICIES)} (default: trained when policy.pt exists).")
+    policy: str | None = option(None, "trained, random, or a policy.pt / run folder (default: trained when policy.pt exists).")
     cell_px: int = option(48, "Thumbnail size of each grid cell in pixels.")
     show_progress: bool = option(True, "Show a progress bar while rolling out.", cli=False)
 
@@ -47,8 +47,7 @@ class TsneConfig:
         if self.points > rows * cols:
             raise UsageError(f"{self.points} points do not fit a {rows}x{cols} grid ({rows * cols} cells); "
                              "use a larger --grid or fewer --points")
-        if self.policy is not None and self.policy not in POLICIES:
-            raise UsageError(f"unknown policy '{self.policy}'; choose {' or '.join(POLICIES)}")
+        check_policy(self.policy)
         return rows, cols
 
 

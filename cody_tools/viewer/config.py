@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..analysis.rollouts import POLICIES
+from ..analysis.rollouts import check_policy
 from ..errors import UsageError
 from ..options import option
 from ..analysis.coloring import COLORINGS
@@ -20,7 +20,7 @@ class BrowseConfig:
     host: str = option("127.0.0.1", "Address to bind; 0.0.0.0 serves other machines too.")
     port: int = option(8080, "Port of the web page (0: any free port).")
     episodes: int = option(5, "Episodes to roll out (cached in the first run folder).")
-    policy: str | None = option(None, f"{' or '.join(POLICIES)} (default: trained when policy.pt exists).")
+    policy: str | None = option(None, "trained, random, or a policy.pt / run folder (default: trained when policy.pt exists).")
     projection: str = option("tsne", f"3-D projection of the latents: {', '.join(PROJECTIONS)}.")
     seed: int = option(0, "Seed of rollouts and t-SNE.")
     neighbours: int = option(8, "Latent-space neighbours shown for a selected step.")
@@ -35,8 +35,7 @@ class BrowseConfig:
             raise UsageError(f"port must be in 0..65535, got {self.port}")
         if self.episodes < 1:
             raise UsageError(f"episodes must be at least 1, got {self.episodes}")
-        if self.policy is not None and self.policy not in POLICIES:
-            raise UsageError(f"unknown policy '{self.policy}'; choose trained or random")
+        check_policy(self.policy)
         if self.projection not in PROJECTIONS:
             raise UsageError(f"unknown projection '{self.projection}'; choose one of: {', '.join(PROJECTIONS)}")
         if self.neighbours < 1:
