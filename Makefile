@@ -33,8 +33,8 @@ demo: $(VENV)/.installed
 	@echo "== 3/4  cody tsne: the shipped CoDy and pixel-sac checkpoints (random actions: a balancing agent's frames all look alike)"
 	$(BIN)/cody tsne $(CODY) --episodes 6 --grid 20x30 --policy random
 	$(BIN)/cody tsne $(PIXEL_SAC) --episodes 6 --grid 20x30 --policy random
-	@echo "== 4/4  cody markov: CoDy against pixel-sac on the same observations (the CoDy agent's rollouts)"
-	$(BIN)/cody markov $(CODY) $(PIXEL_SAC) --episodes 6
+	@echo "== 4/4  cody markov: CoDy against pixel-sac on the same observations (30 episodes of random actions, 10 held out; about 3 minutes)"
+	$(BIN)/cody markov $(CODY) $(PIXEL_SAC)
 	@echo ""
 	@echo "Done. What the demo made:"
 	@echo "  trained encoder      $(DEMO_RUN)/encoder.pt"

@@ -47,3 +47,14 @@ def test_readme_layout_table_names_every_module():
         assert f"`cody_tools/{folder}/`" in layout, folder
     for name in ("tmi", "mvmi", "pred", "curl", "objective", "infonce"):
         assert f"`{name}.py`" in layout, name
+
+
+def test_markov_columns_in_docs_match_the_command():
+    from cody_tools.analysis.markov_run import format_table
+
+    text = (ROOT / "docs" / "metrics.md").read_text()
+    table = text.split("<!-- markov-columns:start -->\n")[1].split("\n<!-- markov-columns:end -->")[0]
+    documented = [line.split("|")[1].strip() for line in table.splitlines()[2:]]
+    printed = [c.strip() for c in format_table([]).splitlines()[0].strip("|").split("|")]
+    # every figure column the command prints is explained, in the command's words
+    assert documented == printed[printed.index("held-out episodes"):]
