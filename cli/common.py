@@ -59,8 +59,8 @@ def _parameter(f: dataclasses.Field, default: Any, annotation: Any, help_text: s
     if f.metadata.get("argument"):
         info = typer.Argument(default, help=help_text, show_default=False)
     else:
-        flag = "--" + (f.metadata.get("flag") or f.name).replace("_", "-")
-        decls = [f"{flag}/--no-{flag[2:]}"] if annotation in (bool, Optional[bool]) else [flag]
+        flags = ["--" + name.replace("_", "-") for name in (f.metadata.get("flag") or f.name).split("|")]
+        decls = [f"{flags[0]}/--no-{flags[0][2:]}"] if annotation in (bool, Optional[bool]) else flags
         info = typer.Option(default, *decls, help=help_text, rich_help_panel=panel,
                             show_default=default is not None)
     return inspect.Parameter(f.name, inspect.Parameter.KEYWORD_ONLY, default=info, annotation=annotation)

@@ -20,7 +20,8 @@ def option(default: Any, help: str, *, group: str = "", argument: bool = False, 
         help: the one help text, shown by ``--help``.
         group: a heading for the option in ``--help`` (TrainConfig's groups).
         argument: a positional argument instead of an ``--option``.
-        flag: the option's name when it differs from the field's (``color`` for ``coloring``).
+        flag: the option's name when it differs from the field's (``color`` for ``coloring``);
+            ``a|b`` gives it two names, the first shown first.
         comma_list: a ``list[str]`` field given on the command line as ``a,b,c``.
         parse: the command line gives a string that this turns into the field's value
             (e.g. seeds ``1-5``); it raises UsageError for a bad one.

@@ -9,10 +9,11 @@ from pathlib import Path
 
 import numpy as np
 
+from ..checkpoints import load_encoder
 from ..errors import UsageError
 from ..fileio import atomic_write_bytes
 from ..runs import encoder_file
-from .coloring import COLORINGS, LABELS, color_values
+from .coloring import COLORINGS, check_coloring, color_label, color_values, state_help
 from .grid import grid_snap
 from .plots import grid_image, save_png, scatter_png
 from ..options import option
@@ -30,7 +31,8 @@ class TsneConfig:
     grid: str = option("30x20", "Grid as ROWSxCOLS; needs at least --points cells.")
     perplexity: float = option(30.0, "t-SNE perplexity.")
     seed: int = option(0, "Seed of rollouts and t-SNE.")
-    color: str = option("reward", f"Scatter colouring: {', '.join(COLORINGS)}.")
+    color: str = option("reward", f"Scatter colouring: {', '.join(COLORINGS)}, or {state_help()}.",
+                        flag="color-by|color")
     out: str | None = option(None, "Output folder (default: <run folder>/analysis).")
     policy: str | None = option(None, "trained, random, or a policy.pt / run folder (default: trained when policy.pt exists).")
     cell_px: int = option(48, "Thumbnail size of each grid cell in pixels.")
@@ -39,8 +41,7 @@ class TsneConfig:
     def validate(self) -> tuple[int, int]:
         """Raise UsageError on the first bad option; return the grid's (rows, cols)."""
         rows, cols = parse_grid(self.grid)
-        if self.color not in COLORINGS:
-            raise UsageError(f"unknown colour '{self.color}'; choose one of: {', '.join(COLORINGS)}")
+        check_coloring(self.color)
         for name, low in (("episodes", 1), ("points", 2), ("cell_px", 4)):
             if getattr(self, name) < low:
                 raise UsageError(f"{name} must be at least {low}, got {getattr(self, name)}")
@@ -97,6 +98,8 @@ def run_tsne(cfg: TsneConfig) -> TsneResult:
     """
     rows, cols = cfg.validate()
     path = encoder_file(cfg.checkpoint)
+    task = load_encoder(path).meta["task"]
+    check_coloring(cfg.color, task)
     rollouts = collect(path, episodes=cfg.episodes, policy=cfg.policy, seed=cfg.seed,
                        show_progress=cfg.show_progress)
     idx = sample_evenly(len(rollouts), cfg.points)
@@ -106,7 +109,7 @@ def run_tsne(cfg: TsneConfig) -> TsneResult:
     coords = embed(latents, cfg.perplexity, cfg.seed)
     cells = grid_snap(coords, rows, cols)
     out = Path(cfg.out) if cfg.out else path.parent / "analysis"
-    values, label = color_values(rollouts, cfg.color)[idx], LABELS[cfg.color]
+    values, label = color_values(rollouts, cfg.color, task)[idx], color_label(cfg.color, task)
     grid_png = save_png(grid_image(rollouts.frames[idx], cells, rows, cols, cfg.cell_px), out / "tsne_grid.png")
     title = f"t-SNE of {len(idx)} latents ({path.parent.name}), colour: {label}"
     scatter = scatter_png(coords, values, label, title, out / "tsne_scatter.png")

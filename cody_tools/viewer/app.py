@@ -9,7 +9,7 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..analysis.coloring import COLORINGS, LABELS
+from ..analysis.coloring import LABELS
 from .colors import legend_html
 from .images import frame_image, thumbnail_grid
 from .state import ViewerState
@@ -81,10 +81,11 @@ class BrowseApp:
             self.checkpoint_menu = gui.add_dropdown("Checkpoint", [v.name for v in s.views],
                                                     initial_value=s.view.name)
             self.checkpoint_menu.on_update(lambda _: self._on_checkpoint())
-        self.color_menu = gui.add_dropdown("Colour by", list(COLORINGS), initial_value=s.coloring,
-                                           hint=", ".join(f"{k}: {v}" for k, v in LABELS.items()))
+        self.color_menu = gui.add_dropdown("Colour by", s.colorings, initial_value=s.coloring,
+                                           hint=", ".join(f"{k}: {v}" for k, v in LABELS.items())
+                                           + "; then the state variables of the task")
         self.color_menu.on_update(lambda _: self._on_coloring())
-        self.legend = gui.add_html(legend_html(s.point_values(), s.coloring))
+        self.legend = gui.add_html(legend_html(s.point_values(), s.coloring, s.coloring_label))
         with gui.add_folder("Selected step"):
             self.info = gui.add_markdown(HINT)
             blank = np.zeros(s.rollouts.frames.shape[1:], np.uint8)
@@ -106,7 +107,7 @@ class BrowseApp:
         s = self.state
         self.cloud.points = s.points
         self.cloud.colors = s.colors()
-        self.legend.content = legend_html(s.point_values(), s.coloring)
+        self.legend.content = legend_html(s.point_values(), s.coloring, s.coloring_label)
 
     def refresh_selection(self) -> None:
         """Redraw the selection marker, neighbours, trajectory, frame panel and slider."""

@@ -1,4 +1,4 @@
-"""Point colourings (reward, step, episode, action, |qvel|), colour maps and their legend."""
+"""Colour maps of the point colourings and their legend."""
 
 from __future__ import annotations
 
@@ -35,9 +35,9 @@ def _css(rgb: np.ndarray) -> str:
     return f"rgb({int(rgb[0])},{int(rgb[1])},{int(rgb[2])})"
 
 
-def legend_html(values: np.ndarray, coloring: str) -> str:
+def legend_html(values: np.ndarray, coloring: str, label: str | None = None) -> str:
     """A small HTML legend: a colour bar with min and max, or one swatch per episode."""
-    label = html.escape(LABELS.get(coloring, coloring))
+    label = html.escape(label or LABELS.get(coloring, coloring))
     v = np.asarray(values, dtype=np.float64)
     if coloring in CATEGORICAL:
         cats = np.unique(v.astype(np.int64))

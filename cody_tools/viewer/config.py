@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from ..analysis.rollouts import check_policy
 from ..errors import UsageError
 from ..options import option
-from ..analysis.coloring import COLORINGS
+from ..analysis.coloring import COLORINGS, check_coloring, state_help
 from .projection import PROJECTIONS
 
 
@@ -24,7 +24,8 @@ class BrowseConfig:
     projection: str = option("tsne", f"3-D projection of the latents: {', '.join(PROJECTIONS)}.")
     seed: int = option(0, "Seed of rollouts and t-SNE.")
     neighbours: int = option(8, "Latent-space neighbours shown for a selected step.")
-    coloring: str = option("reward", f"Initial colouring: {', '.join(COLORINGS)}.", flag="color")
+    coloring: str = option("reward", f"Initial colouring: {', '.join(COLORINGS)}, or {state_help()}.",
+                           flag="color-by|color")
     show_progress: bool = option(True, "Show a progress bar while rolling out.", cli=False)
 
     def validate(self) -> None:
@@ -40,5 +41,4 @@ class BrowseConfig:
             raise UsageError(f"unknown projection '{self.projection}'; choose one of: {', '.join(PROJECTIONS)}")
         if self.neighbours < 1:
             raise UsageError(f"neighbours must be at least 1, got {self.neighbours}")
-        if self.coloring not in COLORINGS:
-            raise UsageError(f"unknown colouring '{self.coloring}'; choose one of: {', '.join(COLORINGS)}")
+        check_coloring(self.coloring)

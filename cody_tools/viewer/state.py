@@ -12,7 +12,7 @@ import numpy as np
 
 from ..analysis.rollouts import Rollouts
 from ..errors import UsageError
-from ..analysis.coloring import COLORINGS, color_values
+from ..analysis.coloring import canonical_coloring, check_coloring, color_label, color_values, colorings_for
 from .colors import CATEGORICAL, to_rgb
 from .picking import pick_nearest_to_ray
 
@@ -52,7 +52,7 @@ class ViewerState:
         rollouts: the steps shared by every checkpoint (frames, rewards, episodes, ...).
         views: one ``CheckpointView`` per checkpoint, rows aligned with ``rollouts``.
         k: number of latent-space neighbours of a selected step.
-        coloring: initial colouring, one of ``COLORINGS``.
+        coloring: initial colouring, one of ``colorings_for(task)``.
         task: task name, for the title.
         projection: projection name, for the title.
     """
@@ -110,15 +110,25 @@ class ViewerState:
         return POINT_FRACTION * self.extent
 
     # colouring
+    @property
+    def colorings(self) -> list[str]:
+        """The colourings of the task (the general ones, then its state variables by name)."""
+        return colorings_for(self.task)
+
     def set_coloring(self, coloring: str) -> None:
-        """Colour points by ``reward``, ``step``, ``episode``, ``action`` or ``qvel``."""
-        if coloring not in COLORINGS:
-            raise UsageError(f"unknown colouring '{coloring}'; choose one of: {', '.join(COLORINGS)}")
-        self.coloring = coloring
+        """Colour points by ``reward``, ``step``, ``episode``, ``action``, ``qvel`` or a state
+        variable of the task (``pole angle``, ``qpos[1]``, ...)."""
+        check_coloring(coloring, self.task or None)
+        self.coloring = canonical_coloring(coloring, self.task) if self.task else coloring
+
+    @property
+    def coloring_label(self) -> str:
+        """What the current colouring shows, for the legend."""
+        return color_label(self.coloring, self.task or None)
 
     def point_values(self) -> np.ndarray:
         """One value per step for the current colouring."""
-        return color_values(self.rollouts, self.coloring)
+        return color_values(self.rollouts, self.coloring, self.task or None)
 
     def colors(self) -> np.ndarray:
         """(T, 3) uint8 point colours for the current colouring."""
