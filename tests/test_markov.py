@@ -220,3 +220,21 @@ def test_cli_markov_errors(smoke_run, state_run):
     assert r.exit_code == 2 and "episodes must be at least 3" in r.output
     r = runner.invoke(app, ["markov", str(smoke_run / "encoder.pt"), "--policy", "nowhere"])
     assert r.exit_code == 2 and "--policy nowhere" in r.output
+
+
+def test_hinge_angles_are_probed_as_cos_and_sin():
+    from cody_tools.analysis.markov_run import probe_positions
+
+    rng = np.random.default_rng(6)
+    angle = np.cumsum(rng.normal(0, 0.3, 3000))              # a pole that spins many turns
+    angle += np.linspace(0, 60, 3000)
+    qpos = np.stack([rng.uniform(-1, 1, 3000), angle], axis=1)  # cart (slide), pole (hinge)
+    probed = probe_positions(qpos, "cartpole-swingup")
+    np.testing.assert_allclose(probed, np.stack([qpos[:, 0], np.cos(angle), np.sin(angle)], axis=1))
+    # a latent that sees the pose (what pixels show) reads the probed positions, not the raw angle
+    z = np.concatenate([probed, rng.normal(size=(3000, 3))], axis=1)
+    eps = np.repeat(np.arange(30), 100)
+    assert state_probe(z, {"qpos": probed}, eps)["qpos"] > 0.99
+    assert state_probe(z, {"qpos": qpos[:, 1:]}, eps)["qpos"] < 0.5
+    walker = np.zeros((5, 9))
+    assert probe_positions(walker, "walker-walk").shape == (5, 2 + 7 * 2)  # rootz, rootx slide; 7 hinges

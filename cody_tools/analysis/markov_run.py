@@ -11,20 +11,22 @@ import numpy as np
 import torch
 
 from ..checkpoints import LoadedEncoder, load_dynamics, load_encoder
+from ..envs import get_task
 from ..errors import UsageError
 from ..fileio import atomic_write_text
 from ..runs import encoder_file
+from .coloring import DOMAIN_JOINTS
 from .markov import (MIN_INTERVAL_EPISODES, MODELS, Interval, episodes_for, markov_gap_interval,
                      own_model_error_interval, prediction_error_interval, split_episodes, state_probe_intervals)
 from .plots import new_figure, save_figure
 from ..options import option
 from .rollouts import (Rollouts, check_policy, collect, describe_policy, encode_rollouts, require_pixels,
-                       resolve_policy)
+                       rollout_policy)
 
 METRIC_LABELS = {
     "prediction_error": "prediction error (0 best)",
     "markov_gap": "Markov gap (0 = Markov)",
-    "r2_qpos": "R^2 qpos",
+    "r2_qpos": "R^2 qpos (angles as cos, sin)",
     "r2_qvel": "R^2 qvel",
     "own_model_error": "own model error (0 best)",
 }
@@ -85,9 +87,23 @@ def _own_model_predictions(path: Path, z: np.ndarray, actions: np.ndarray) -> np
         return g(zt, psi(at)).numpy()
 
 
+def probe_positions(qpos: np.ndarray, task: str) -> np.ndarray:
+    """The positions a probe should read: slide joints as they are, each hinge angle as its
+    (cos, sin). Pixels show an angle modulo a turn, and a pole that spins (random actions on
+    cartpole reach 15 turns) makes the raw angle unreadable by any encoder."""
+    joints = DOMAIN_JOINTS.get(get_task(task).domain)
+    if joints is None or len(joints) != qpos.shape[1]:
+        return qpos
+    cols = []
+    for i, (_, kind) in enumerate(joints):
+        cols += [qpos[:, i]] if kind == "slide" else [np.cos(qpos[:, i]), np.sin(qpos[:, i])]
+    return np.stack(cols, axis=1)
+
+
 def measure(path: Path, enc_meta: dict[str, Any], ro: Rollouts, z: np.ndarray, cfg: MarkovConfig) -> dict[str, Any]:
     """Every metric of one encoder's latents ``z`` of the rollouts (``enc_meta``: its checkpoint's metadata)."""
-    probe = state_probe_intervals(z, {"qpos": ro.qpos, "qvel": ro.qvel}, ro.episodes, seed=cfg.seed)
+    probe = state_probe_intervals(z, {"qpos": probe_positions(ro.qpos, enc_meta["task"]), "qvel": ro.qvel},
+                                  ro.episodes, seed=cfg.seed)
     metrics: dict[str, Interval | None] = {
         "prediction_error": prediction_error_interval(z, ro.actions, ro.episodes, model=cfg.model, seed=cfg.seed),
         "markov_gap": markov_gap_interval(z, ro.actions, ro.episodes, history=cfg.history, model=cfg.model,
@@ -110,20 +126,6 @@ def _group_by_task(paths: list[Path]) -> dict[str, list[tuple[Path, LoadedEncode
         require_pixels(enc, p)
         groups.setdefault(enc.meta["task"], []).append((p, enc))
     return groups
-
-
-def rollout_policy(group: list[Path], policy: str | None) -> tuple[Path | None, str | None]:
-    """The policy.pt of a task's rollouts (None: random actions) and a warning when a compared
-    encoder drives the actions: its view of each frame then reaches every regressor through them."""
-    if policy is None and len(group) > 1:
-        return None, None
-    chosen = resolve_policy(group[0], policy)
-    drivers = [p for p in group if chosen is not None and chosen.resolve() == (p.parent / "policy.pt").resolve()]
-    if len(group) > 1 and drivers:
-        return chosen, (f"the rollouts come from {chosen}, which acts on the latents of the compared encoder "
-                        f"{drivers[0]}: the actions carry its view to every regressor, so the comparison "
-                        "favours it; drop --policy for random actions")
-    return chosen, None
 
 
 def _interval_warning(heldout: int, episodes: int) -> str | None:
