@@ -87,6 +87,31 @@ def resolve_policy(encoder_path: Path, policy: str | None) -> Path | None:
     return policy_file(policy)
 
 
+def rollout_policy(group: list[Path], policy: str | None) -> tuple[Path | None, str | None]:
+    """The policy.pt of a task's rollouts (None: random actions) and a warning when a compared
+    encoder drives the actions: its view of each frame then reaches every regressor through them.
+
+    Used wherever checkpoints are compared on shared rollouts (`cody markov`, `cody browse`).
+
+    Args:
+        group: encoder.pt paths of one task; rollouts are collected with the first.
+        policy: the ``--policy`` given (see ``resolve_policy``); None means random actions when
+            several checkpoints are compared, the checkpoint's own policy when it is alone.
+
+    Returns:
+        The policy.pt (None: uniform random actions) and a one-line warning, or None.
+    """
+    if policy is None and len(group) > 1:
+        return None, None
+    chosen = resolve_policy(group[0], policy)
+    drivers = [p for p in group if chosen is not None and chosen.resolve() == (p.parent / "policy.pt").resolve()]
+    if len(group) > 1 and drivers:
+        return chosen, (f"the rollouts come from {chosen}, which acts on the latents of the compared encoder "
+                        f"{drivers[0]}: the actions carry its view to every regressor, so the comparison "
+                        "favours it; drop --policy for random actions")
+    return chosen, None
+
+
 def describe_policy(policy: Path | None) -> str:
     """'random actions' or 'policy <path> (deterministic)': what made the rollouts."""
     return "random actions" if policy is None else f"policy {policy} (deterministic)"
