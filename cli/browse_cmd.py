@@ -11,7 +11,7 @@ from .common import config_command
 
 @config_command(BrowseConfig)
 def browse_command(cfg: BrowseConfig) -> None:
-    """Click through a checkpoint's latents in 3-D: frames, neighbours, trajectories, checkpoints."""
+    """Click through a checkpoint's latents in 3-D: frames, neighbours, trajectories; two checkpoints side by side."""
     try:
         browse(cfg)  # serving ends on Ctrl-C by itself; this catches one while rolling out
     except KeyboardInterrupt:

@@ -41,7 +41,8 @@ def handle_errors(func: Callable) -> Callable:
 
 _TYPES: dict[str, Any] = {"int": int, "float": float, "bool": bool, "str": str,
                           "str | None": Optional[str], "int | None": Optional[int],
-                          "float | None": Optional[float], "list[str]": List[str]}
+                          "float | None": Optional[float], "bool | None": Optional[bool],
+                          "list[str]": List[str]}
 
 
 def _annotation(f: dataclasses.Field) -> Any:

@@ -12,6 +12,7 @@ import torch
 from typer.testing import CliRunner
 
 from cody_cli.main import app as cli_app
+from helpers import one_line_error as cli_one_line_error
 from cody_tools.analysis.rollouts import Rollouts, cache_path, collect, encode_rollouts
 from cody_tools.checkpoints import load_encoder
 from cody_tools.errors import UsageError
@@ -20,6 +21,8 @@ from cody_tools.analysis.coloring import COLORINGS
 from cody_tools.viewer.colors import legend_html
 from cody_tools.viewer.images import frame_image, thumbnail_grid
 from cody_tools.viewer.loading import build_state
+from cody_tools.viewer import state as state_module
+from cody_tools.viewer.state import COMPARE_OFFSET, nearest_neighbours, neighbour_table, shared_counts
 from cody_tools.viewer.projection import normalise, pca_3d, project
 
 runner = CliRunner()
@@ -41,14 +44,14 @@ def fake_rollouts(episodes: int = 3, length: int = 12, latent_dim: int = 6, seed
         qpos=rng.normal(size=(n, 2)), qvel=rng.normal(size=(n, 3)))
 
 
-def fake_state(k: int = 4, views: int = 2, **kw) -> ViewerState:
+def fake_state(k: int = 4, views: int = 2, compare: bool = False, policy: str = "", **kw) -> ViewerState:
     ro = fake_rollouts(**kw)
     rng = np.random.default_rng(1)
     vs = [CheckpointView("first", ro.latents, project(ro.latents, "pca"))]
     for i in range(1, views):
         lat = rng.normal(size=ro.latents.shape).astype(np.float32)
         vs.append(CheckpointView(f"other{i}", lat, project(lat, "pca", reference=vs[0].points)))
-    return ViewerState(ro, vs, k=k, task="fake-task", projection="pca")
+    return ViewerState(ro, vs, k=k, task="fake-task", projection="pca", compare=compare, policy=policy)
 
 
 def one_line_error(result, *needles: str) -> str:
@@ -217,6 +220,85 @@ def test_click_ray_through_a_point_selects_it_and_empty_space_keeps_selection():
     assert 0 < st.point_size < st.pick_radius < 0.1 * st.extent
 
 
+# compare mode
+def test_neighbour_table_and_agreement_match_a_plain_loop(monkeypatch):
+    rng = np.random.default_rng(5)
+    a = rng.integers(0, 3, (30, 2)).astype(np.float32)   # few distinct values: many distance ties
+    b = rng.normal(size=(30, 4)).astype(np.float32)
+    monkeypatch.setattr(state_module, "CHUNK_VALUES", 16)  # several blocks of rows
+    for lat in (a, b):
+        table = neighbour_table(lat, 6)
+        assert table.shape == (30, 6)
+        for i in range(30):
+            assert list(table[i]) == list(nearest_neighbours(lat, i, 6))
+    assert neighbour_table(a, 50).shape == (30, 29)           # k above the other rows: all of them
+    ro = fake_rollouts(episodes=2, length=15)
+    st = ViewerState(ro, [CheckpointView("a", a, project(a, "pca")), CheckpointView("b", b, project(b, "pca"))],
+                     k=6, compare=True)
+    counts = []
+    for i in range(30):
+        shared = set(nearest_neighbours(a, i, 6)) & set(nearest_neighbours(b, i, 6))
+        counts.append(len(shared))
+        st.select(i)
+        assert st.shared_count() == len(shared)
+    assert st.agreement() == pytest.approx(np.mean(counts))
+    assert list(shared_counts(neighbour_table(a, 6), neighbour_table(a, 6))) == [6] * 30
+    same = ViewerState(ro, [CheckpointView("a", a, st.views[0].points), CheckpointView("a2", a, st.views[0].points)],
+                       k=6, compare=True)
+    assert same.agreement() == 6.0                            # one latent space agrees with itself fully
+    assert fake_state().agreement() is None and fake_state().shared_count() is None
+
+
+def test_compare_pick_in_the_second_cloud_selects_the_step_in_both():
+    st = fake_state(k=4, compare=True)
+    assert st.side_by_side and st.shown == [0, 1]
+    np.testing.assert_allclose(st.offset(0), [-COMPARE_OFFSET, 0, 0])
+    np.testing.assert_allclose(st.offset(1), [COMPARE_OFFSET, 0, 0])
+    np.testing.assert_allclose(st.world_points(1), st.views[1].points + [COMPARE_OFFSET, 0, 0], atol=1e-6)
+    assert st.world_points(0)[:, 0].max() < st.world_points(1)[:, 0].min()   # side by side, apart
+    origin = np.array([0.5, -6.0, 2.0])
+    target = st.world_points(1)[13].astype(float)
+    assert st.pick(origin, target - origin) == 13 and st.selected == 13
+    for v in (0, 1):
+        assert list(st.neighbour_sets[v]) == list(nearest_neighbours(st.views[v].latents, 13, 4))
+    assert not np.array_equal(st.neighbour_sets[0], st.neighbour_sets[1])
+    assert list(st.neighbours) == list(st.neighbour_sets[0])
+    shared = len(set(st.neighbour_sets[0]) & set(st.neighbour_sets[1]))
+    assert st.shared_count() == shared and st.info()["shared"] == shared
+    assert st.info()["checkpoint"] == "first and other1 side by side"
+    target = st.world_points(0)[20].astype(float)         # and in the first cloud
+    assert st.pick(origin, target - origin) == 20 and st.selected == 20
+    # a ray through a cloud's own coordinates, between the clouds, hits nothing
+    assert st.pick(np.array([0.0, -6.0, 0.0]), (0, 1, 0)) is None and st.selected == 20
+    np.testing.assert_array_equal(st.trajectory(1), st.views[1].points[st.episode_rows()])
+
+
+def test_compare_mode_switches_to_one_checkpoint_and_back():
+    st = fake_state(k=3, compare=True)
+    assert st.choices == ["first and other1 side by side", "first", "other1"]
+    assert st.choice == st.choices[0]
+    st.select(5)
+    st.set_checkpoint("other1")                                # one at a time, as without compare
+    assert not st.side_by_side and st.shown == [1] and st.choice == "other1" and st.selected == 5
+    np.testing.assert_array_equal(st.offset(1), np.zeros(3))
+    np.testing.assert_array_equal(st.world_points(1), st.views[1].points)
+    assert list(st.neighbours) == list(nearest_neighbours(st.views[1].latents, 5, 3))
+    target = st.views[1].points[8].astype(float)
+    origin = np.array([3.0, -3.0, 2.0])
+    assert st.pick(origin, target - origin) == 8
+    st.set_checkpoint(st.choices[0])                           # back to both
+    assert st.side_by_side and st.shown == [0, 1] and st.checkpoint == 0 and st.selected == 8
+    assert set(st.neighbour_sets) == {0, 1} and list(st.neighbours) == list(st.neighbour_sets[0])
+    st.clear()
+    assert st.neighbour_sets == {} and st.shared_count() is None
+    with pytest.raises(UsageError, match="compare mode takes exactly two checkpoints, got 3"):
+        fake_state(views=3, compare=True)
+    with pytest.raises(UsageError, match="side by side needs compare mode"):
+        fake_state(views=3).show_side_by_side()
+    with pytest.raises(UsageError, match="unknown checkpoint 'both'.*side by side"):
+        st.set_checkpoint("both")
+
+
 def test_pca_recovers_points_of_a_3d_subspace():
     rng = np.random.default_rng(3)
     y = rng.normal(size=(80, 3)) * [3.0, 2.0, 1.0]
@@ -285,6 +367,63 @@ def test_app_reacts_to_clicks_menus_slider_and_play():
         app.stop()
 
 
+def test_app_compare_mode_selects_in_both_clouds_and_links_them():
+    from cody_tools.viewer.app import start_app
+
+    st = fake_state(k=4, compare=True, episodes=2, length=6, policy="random actions")
+    app = start_app(st, "127.0.0.1", 0)
+    try:
+        a, b = app.slots
+        assert a.frame.visible and b.frame.visible and not app.link.visible and not app.shared.visible
+        np.testing.assert_allclose(a.frame.position, st.offset(0))
+        np.testing.assert_allclose(b.frame.position, st.offset(1))
+        assert (a.label.text, b.label.text) == ("first", "other1") and a.label.visible and b.label.visible
+        assert "rollouts: random actions" in app.header.content
+        assert f"neighbour agreement: {st.agreement():.1f} of 4 (mean over 12 steps)" in app.header.content
+        assert app.checkpoint_menu.value == "first and other1 side by side"
+        origin = np.array([0.5, -6.0, 2.0])
+        target = st.world_points(1)[7]                         # a click on the second cloud
+        app._on_click(SimpleNamespace(ray_origin=tuple(origin), ray_direction=tuple(target - origin)))
+        assert st.selected == 7
+        for slot, v in zip(app.slots, (0, 1)):
+            assert slot.marker.visible and slot.near.visible and slot.path is not None
+            world = np.asarray(slot.frame.position) + np.asarray(slot.marker.position)
+            np.testing.assert_allclose(world, st.world_points(v)[7], atol=1e-6)
+            np.testing.assert_allclose(np.asarray(slot.near.points, float),
+                                       st.views[v].points[st.neighbour_sets[v]], atol=2e-3)
+        assert app.link.visible
+        np.testing.assert_allclose(app.link.points[0], [st.world_points(0)[7], st.world_points(1)[7]], atol=1e-6)
+        assert app.shared.visible and f"{st.shared_count()} of 4 shared" in app.shared.content
+        assert [lb.visible for lb in app.near_labels] == [True, True] and all(im.visible for im in app.strips)
+        assert "first" in app.near_labels[0].content and "other1" in app.near_labels[1].content
+        app.slider.value = 0                                   # scrubbing moves both markers
+        row = st.selected
+        assert st.position == 0 and row != 7
+        for slot, v in zip(app.slots, (0, 1)):
+            np.testing.assert_allclose(np.asarray(slot.frame.position) + np.asarray(slot.marker.position),
+                                       st.world_points(v)[row], atol=1e-6)
+        app.checkpoint_menu.value = "other1"                   # one checkpoint alone
+        assert not st.side_by_side and a.frame.visible and not b.frame.visible and not a.label.visible
+        np.testing.assert_allclose(a.frame.position, np.zeros(3))
+        np.testing.assert_allclose(np.asarray(a.cloud.points, float), st.views[1].points, atol=2e-3)
+        np.testing.assert_allclose(a.marker.position, st.views[1].points[row], atol=1e-6)
+        assert not app.link.visible and not app.shared.visible and not app.near_labels[1].visible
+        app.checkpoint_menu.value = st.choices[0]              # and both again
+        assert st.side_by_side and b.frame.visible and app.link.visible and app.shared.visible
+        np.testing.assert_allclose(np.asarray(a.cloud.points, float), st.views[0].points, atol=2e-3)
+        app._on_play()
+        deadline = time.time() + 5
+        while st.playing and time.time() < deadline:
+            time.sleep(0.05)
+        assert not st.playing and st.position == 5
+        np.testing.assert_allclose(app.link.points[0], [st.world_points(0)[st.selected],
+                                                        st.world_points(1)[st.selected]], atol=1e-6)
+        app._on_clear()
+        assert not app.link.visible and not a.marker.visible and not b.marker.visible
+    finally:
+        app.stop()
+
+
 # loading and the command line
 def test_build_state_shares_rollouts_across_checkpoints(smoke_run, tmp_path):
     other = tmp_path / "other"
@@ -294,8 +433,10 @@ def test_build_state_shares_rollouts_across_checkpoints(smoke_run, tmp_path):
                        for k, v in data["encoder"].items()}
     torch.save(data, other / "encoder.pt")
     cfg = BrowseConfig([str(smoke_run), str(other / "encoder.pt")], episodes=2, seed=4, projection="pca",
-                       policy="random", show_progress=False)
-    st = build_state(cfg)
+                       show_progress=False)   # two checkpoints: random actions by default, side by side
+    warnings = []
+    st = build_state(cfg, warn=warnings.append)
+    assert st.compare and st.side_by_side and st.policy == "random actions" and warnings == []
     assert cache_path(smoke_run / "encoder.pt", None, 2, 4).is_file()   # the shared rollout cache
     ro = collect(smoke_run, episodes=2, seed=4, policy="random", show_progress=False)
     np.testing.assert_array_equal(st.views[0].latents, ro.latents)
@@ -338,3 +479,36 @@ def test_cli_refuses_state_sac_mixed_tasks_and_bad_options(smoke_run, state_run,
     one_line_error(runner.invoke(cli_app, ["browse", str(smoke_run), "--color", "speed"]), "speed", "qvel")
     one_line_error(runner.invoke(cli_app, ["browse", str(smoke_run), "--port", "70000"]), "70000")
     one_line_error(runner.invoke(cli_app, ["browse", str(tmp_path / "missing.pt")]), "missing.pt")
+
+
+def test_browse_warns_when_a_compared_encoder_drives_the_rollouts(smoke_run, tmp_path, capsys):
+    from cody_tools.viewer import browse
+
+    other = tmp_path / "other"
+    other.mkdir()
+    torch.save(torch.load(smoke_run / "encoder.pt", weights_only=True), other / "encoder.pt")
+    app = browse(BrowseConfig([str(smoke_run), str(other)], port=0, episodes=1, projection="pca", policy="trained",
+                              show_progress=False), block=False)
+    try:
+        out, err = capsys.readouterr()
+        assert app.state.compare and app.state.policy == f"policy {smoke_run / 'policy.pt'} (deterministic)"
+        assert f"warning: the rollouts come from {smoke_run / 'policy.pt'}" in err and "drop --policy" in err
+        assert "side by side" in out and app.state.policy in out
+    finally:
+        app.stop()
+
+
+def test_cli_compare_takes_exactly_two_checkpoints_of_one_task(smoke_run, tmp_path):
+    for given in ([str(smoke_run)], [str(smoke_run)] * 3):
+        cli_one_line_error(runner.invoke(cli_app, ["browse", *given, "--compare"]),
+                           "compare mode takes exactly two checkpoints", f"got {len(given)}")
+    walker = tmp_path / "walker"
+    walker.mkdir()
+    data = torch.load(smoke_run / "encoder.pt", weights_only=True)
+    data["task"] = "walker-walk"
+    torch.save(data, walker / "encoder.pt")
+    for flags in ([], ["--compare"], ["--no-compare"]):
+        cli_one_line_error(runner.invoke(cli_app, ["browse", str(smoke_run), str(walker), *flags]),
+                           "one task", "cartpole-swingup", "walker-walk")
+    assert BrowseConfig(["a", "b"]).comparing and not BrowseConfig(["a", "b"], compare=False).comparing
+    assert not BrowseConfig(["a"]).comparing and not BrowseConfig(["a", "b", "c"]).comparing

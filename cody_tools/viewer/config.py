@@ -20,7 +20,11 @@ class BrowseConfig:
     host: str = option("127.0.0.1", "Address to bind; 0.0.0.0 serves other machines too.")
     port: int = option(8080, "Port of the web page (0: any free port).")
     episodes: int = option(5, "Episodes to roll out (cached in the first run folder).")
-    policy: str | None = option(None, "trained, random, or a policy.pt / run folder (default: trained when policy.pt exists).")
+    policy: str | None = option(None, "trained, random, or a policy.pt / run folder. Default: random when several "
+                                "checkpoints are compared (no compared encoder drives the actions), the "
+                                "checkpoint's own policy when it is alone.")
+    compare: bool | None = option(None, "Show two checkpoints' clouds side by side, a selected step in both "
+                                  "(default: on for exactly two checkpoints).")
     projection: str = option("tsne", f"3-D projection of the latents: {', '.join(PROJECTIONS)}.")
     seed: int = option(0, "Seed of rollouts and t-SNE.")
     neighbours: int = option(8, "Latent-space neighbours shown for a selected step.")
@@ -32,6 +36,9 @@ class BrowseConfig:
         """Raise UsageError on the first bad option."""
         if not self.checkpoints:
             raise UsageError("give at least one checkpoint (encoder.pt or its run folder)")
+        if self.compare and len(self.checkpoints) != 2:
+            raise UsageError(f"compare mode takes exactly two checkpoints, got {len(self.checkpoints)}; "
+                             "drop --compare")
         if not 0 <= self.port <= 65535:
             raise UsageError(f"port must be in 0..65535, got {self.port}")
         if self.episodes < 1:
@@ -42,3 +49,8 @@ class BrowseConfig:
         if self.neighbours < 1:
             raise UsageError(f"neighbours must be at least 1, got {self.neighbours}")
         check_coloring(self.coloring)
+
+    @property
+    def comparing(self) -> bool:
+        """Whether compare mode is on: ``compare``, or by default exactly two checkpoints."""
+        return len(self.checkpoints) == 2 if self.compare is None else bool(self.compare)

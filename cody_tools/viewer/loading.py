@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Callable
 
-from ..analysis.rollouts import collect, encode_rollouts, require_pixels
+from ..analysis.rollouts import collect, describe_policy, encode_rollouts, require_pixels, rollout_policy
 from ..checkpoints import LoadedEncoder, load_encoder
 from ..errors import UsageError
 from ..runs import encoder_file
@@ -48,18 +49,26 @@ def view_names(loaded: list[tuple[Path, LoadedEncoder]]) -> list[str]:
     return names
 
 
-def build_state(cfg: BrowseConfig, loaded: list[tuple[Path, LoadedEncoder]] | None = None) -> ViewerState:
+def build_state(cfg: BrowseConfig, loaded: list[tuple[Path, LoadedEncoder]] | None = None,
+                warn: Callable[[str], None] | None = None) -> ViewerState:
     """Collect (or reuse cached) rollouts with the first checkpoint, encode them with the others, project.
+
+    The rollouts' actions follow ``rollout_policy``: random when several checkpoints are
+    compared and no ``--policy`` is given, else the chosen (or the lone checkpoint's own) policy.
 
     Args:
         cfg: the options (validated here).
         loaded: the result of ``load_checkpoints(cfg.checkpoints)`` when already at hand.
+        warn: called with a one-line warning when a compared encoder's own policy drives the rollouts.
     """
     cfg.validate()
     loaded = loaded if loaded is not None else load_checkpoints(cfg.checkpoints)
     first_path, _ = loaded[0]
-    rollouts = collect(first_path, episodes=cfg.episodes, policy=cfg.policy, seed=cfg.seed,
-                       show_progress=cfg.show_progress)
+    policy, warning = rollout_policy([path for path, _ in loaded], cfg.policy)
+    if warning and warn is not None:
+        warn(warning)
+    rollouts = collect(first_path, episodes=cfg.episodes, policy="random" if policy is None else str(policy),
+                       seed=cfg.seed, show_progress=cfg.show_progress)
     views: list[CheckpointView] = []
     reference = None
     for i, ((_, enc), name) in enumerate(zip(loaded, view_names(loaded))):
@@ -68,4 +77,5 @@ def build_state(cfg: BrowseConfig, loaded: list[tuple[Path, LoadedEncoder]] | No
         reference = points if reference is None else reference
         views.append(CheckpointView(name, latents, points))
     return ViewerState(rollouts, views, k=cfg.neighbours, coloring=cfg.coloring,
-                       task=str(loaded[0][1].meta["task"]), projection=cfg.projection)
+                       task=str(loaded[0][1].meta["task"]), projection=cfg.projection,
+                       compare=cfg.comparing, policy=describe_policy(policy))

@@ -49,7 +49,8 @@ def browse(cfg: BrowseConfig, *, block: bool = True):
         The running ``BrowseApp`` when ``block`` is False, else None.
 
     Raises:
-        UsageError: bad options, a state-sac checkpoint, mixed tasks, or a port in use.
+        UsageError: bad options (``--compare`` without exactly two checkpoints), a state-sac
+            checkpoint, mixed tasks, or a port in use.
         CheckpointError: a file that is not a cody checkpoint.
     """
     from .app import start_app
@@ -57,12 +58,13 @@ def browse(cfg: BrowseConfig, *, block: bool = True):
     cfg.validate()
     loaded = load_checkpoints(cfg.checkpoints)
     check_port(cfg.host, cfg.port)
-    state = build_state(cfg, loaded)
+    state = build_state(cfg, loaded, warn=lambda line: print(f"warning: {line}", file=sys.stderr, flush=True))
     app = start_app(state, cfg.host, cfg.port)
     if cfg.port and app.port != cfg.port:  # taken between the check and the start
         app.stop()
         raise UsageError(f"port {cfg.port} is already in use on {cfg.host}; choose another with --port")
-    print(f"cody browse: {len(state.rollouts)} steps of {state.task}, {len(state.views)} checkpoint(s); "
+    shown = "2 checkpoints side by side" if state.compare else f"{len(state.views)} checkpoint(s)"
+    print(f"cody browse: {len(state.rollouts)} steps of {state.task} ({state.policy}), {shown}; "
           f"open {app.url}  (Ctrl-C to stop)", flush=True)
     if not block:
         return app
