@@ -180,8 +180,13 @@ def test_cli_markov_compares_checkpoints_on_shared_observations(smoke_run, tmp_p
     rows = json.loads((out / "markov.json").read_text())
     assert len(rows) == 2 and (out / "markov.png").is_file()
     assert rows[0]["policy"] == "random actions" and rows[0]["heldout_episodes"] == 5
-    # the same encoder on the same observations: identical figures
-    assert rows[0]["metrics"] == rows[1]["metrics"]
+    # the same encoder on the same observations: the same figures (its latents come once from the
+    # rollout, once re-encoded in other batches, so they agree to float rounding, not bit for bit)
+    for key, fig in rows[0]["metrics"].items():
+        other = rows[1]["metrics"][key]
+        assert (fig is None) == (other is None), key
+        for field, value in (fig or {}).items():
+            assert other[field] == pytest.approx(value, rel=1e-3, abs=1e-4), (key, field)
     m = rows[0]["metrics"]
     for key in ["prediction_error", "markov_gap", "r2_qpos", "r2_qvel", "own_model_error"]:
         assert m[key] is not None and m[key]["low"] < m[key]["high"] and m[key]["episodes"] == 5, key
