@@ -8,6 +8,7 @@ import typer
 
 from .bench_cmd import register as register_bench
 from .browse_cmd import register as register_browse
+from .inspect_cmd import register as register_inspect
 from .markov_cmd import register as register_markov
 from .sweep_cmd import register as register_sweep
 from .train_cmd import register as register_train
@@ -22,6 +23,7 @@ register_tsne(app)
 register_markov(app)
 register_transfer(app)
 register_browse(app)
+register_inspect(app)
 register_sweep(app)
 
 

@@ -43,11 +43,12 @@ def _load_failure_message(path: Path, exc: Exception) -> str:
             f"tensor file: truncated, another format, or not a torch.save file)")
 
 
-def read_checkpoint(path: str | os.PathLike, expected_format: str, mmap: bool = False) -> dict:
+def read_checkpoint(path: str | os.PathLike, expected_format: str | None, mmap: bool = False) -> dict:
     """Load a cody checkpoint safely and check its format name and version.
 
     With ``mmap`` the tensors map the file instead of being read into memory (snapshots: the
-    replay is copied from the file into the ring without a second copy in RAM).
+    replay is copied from the file into the ring without a second copy in RAM). An
+    ``expected_format`` of None accepts any cody checkpoint (``checkpoint_format``).
 
     Raises:
         CheckpointError: missing file, not a cody checkpoint of ``expected_format``,
@@ -62,13 +63,24 @@ def read_checkpoint(path: str | os.PathLike, expected_format: str, mmap: bool = 
         raise CheckpointError(_load_failure_message(path, exc)) from None
     if not isinstance(data, dict) or "format" not in data:
         raise CheckpointError(f"{path}: not a cody_tools checkpoint (no 'format' field)")
-    if data["format"] != expected_format:
+    if expected_format is not None and data["format"] != expected_format:
         raise CheckpointError(f"{path}: is a '{data['format']}' file, expected '{expected_format}'")
     version = data.get("format_version")
     if not isinstance(version, int) or version > FORMAT_VERSION:
         raise CheckpointError(f"{path}: format version {version} is newer than this cody_tools "
                               f"reads (<= {FORMAT_VERSION}); upgrade cody_tools")
     return data
+
+
+def checkpoint_format(path: str | os.PathLike) -> str:
+    """Which cody checkpoint a file is: ``ENCODER_FORMAT``, ``POLICY_FORMAT`` or ``SNAPSHOT_FORMAT``.
+
+    Read like ``read_checkpoint`` (safely; memory-mapped, so a large snapshot costs little).
+
+    Raises:
+        CheckpointError: see ``read_checkpoint``.
+    """
+    return str(read_checkpoint(path, None, mmap=True)["format"])
 
 
 # encoder

@@ -79,6 +79,7 @@ class TrainConfig:
     # output
     tensorboard: bool = _f(True, "Write TensorBoard event files into the run folder.", "output")
     progress: bool = _f(True, "Show a progress bar on stderr (plain lines each minute and each eval when it is not a terminal).", "output")
+    video_every: int = _f(-1, "Evaluation videos (the first evaluation episode, 256 px, videos/eval_<step>.mp4, and TensorBoard with moviepy): -1 = at the last evaluation only; 0 = none; N > 0 = every N-th evaluation (steps 0, N*eval_every, 2N*eval_every, ...) and the last.", "output")
 
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-compatible dict of every field."""

@@ -151,6 +151,7 @@ class DMCEnv:
         camera_id: int = 0,
         action_repeat: int | None = None,
         episode_length: int = 1000,
+        render_size: int = 0,
     ) -> None:
         """Validate the settings and load the dm_control environment.
 
@@ -161,6 +162,7 @@ class DMCEnv:
         _check_min("image_size", image_size, 16)
         _check_min("action_repeat", action_repeat, 1)
         _check_min("episode_length", episode_length, 1)
+        _check_min("render_size", render_size, 0)
 
         from dm_control import suite  # deferred: importing it picks the GL backend
 
@@ -172,6 +174,9 @@ class DMCEnv:
         self._repeat = int(action_repeat)
         self._length = int(episode_length)
         self._env = suite.load(spec.domain, spec.task, task_kwargs={"random": seed})
+        # the offscreen framebuffer is sized from the model when the first render creates it
+        vis = self._env.physics.model.vis.global_
+        vis.offwidth, vis.offheight = max(vis.offwidth, render_size), max(vis.offheight, render_size)
 
         aspec = self._env.action_spec()
         self._low = np.broadcast_to(aspec.minimum, aspec.shape).astype(np.float32)
@@ -210,6 +215,11 @@ class DMCEnv:
     def image_size(self) -> int:
         """Height and width of rendered frames."""
         return self._size
+
+    @property
+    def camera_id(self) -> int:
+        """The MuJoCo camera that observations (and :meth:`render`) see through."""
+        return self._camera_id
 
     @property
     def obs_shape(self) -> tuple[int, ...]:
@@ -307,6 +317,28 @@ class DMCEnv:
         self._needs_reset = last
         frame = self._observe(time_step.observation, reset=False)
         return self._make_step(time_step.observation, frame, reward, last=last)
+
+    def render(self, size: int) -> np.ndarray:
+        """The current physics state seen through the observation camera, rendered at ``size``.
+
+        A picture for people (videos), not an observation: it leaves the frame stack alone
+        and works in state mode too.
+
+        Args:
+            size: Height and width in pixels; above 480 the environment must have been made
+                with ``render_size >= size`` (MuJoCo's default framebuffer is 640x480).
+
+        Returns:
+            uint8 ``(size, size, 3)``, channels last.
+
+        Raises:
+            ValueError: If ``size`` does not fit the offscreen framebuffer.
+        """
+        vis = self._env.physics.model.vis.global_
+        if size > min(vis.offwidth, vis.offheight):
+            raise ValueError(f"render size {size} exceeds the offscreen framebuffer "
+                             f"{vis.offwidth}x{vis.offheight}; make the env with render_size >= {size}")
+        return self._env.physics.render(size, size, camera_id=self._camera_id)
 
     def _observe(self, observation: dict[str, np.ndarray], *, reset: bool) -> np.ndarray | None:
         """Render and push a frame (pixels) and return it; None in state mode."""
@@ -412,6 +444,7 @@ def make_env(
     camera_id: int = 0,
     action_repeat: int | None = None,
     episode_length: int = 1000,
+    render_size: int = 0,
 ) -> DMCEnv:
     """Create a DMC environment.
 
@@ -424,6 +457,8 @@ def make_env(
         camera_id: MuJoCo camera used for rendering.
         action_repeat: Env steps per agent step; None uses the task default.
         episode_length: Episode length in env steps.
+        render_size: The largest :meth:`DMCEnv.render` size to make room for (0: MuJoCo's
+            default framebuffer, 640x480, is enough).
 
     Returns:
         The environment; call :meth:`DMCEnv.reset` before stepping.
@@ -442,4 +477,5 @@ def make_env(
         camera_id=camera_id,
         action_repeat=action_repeat,
         episode_length=episode_length,
+        render_size=render_size,
     )

@@ -6,20 +6,43 @@ from typing import Callable
 
 import numpy as np
 
-from .envs import DMCEnv
+from .envs import DMCEnv, Step
+
+Act = Callable[[np.ndarray], np.ndarray]
 
 
-def run_episode(env: DMCEnv, act: Callable[[np.ndarray], np.ndarray]) -> float:
-    """Return of one episode with ``act(obs) -> action``."""
+def run_episode(env: DMCEnv, act: Act, on_step: Callable[[Step], None] | None = None) -> float:
+    """Return of one episode with ``act(obs) -> action``.
+
+    Args:
+        env: the environment; the episode starts with a reset.
+        act: maps an observation to an action.
+        on_step: called with the reset's step and then with each step's (videos watch with it).
+    """
     step = env.reset()
+    if on_step is not None:
+        on_step(step)
     total = 0.0
     while not step.last:
         step = env.step(act(step.obs))
         total += step.reward
+        if on_step is not None:
+            on_step(step)
     return total
 
 
-def evaluate(env: DMCEnv, act: Callable[[np.ndarray], np.ndarray], episodes: int) -> tuple[float, float]:
-    """Mean and standard deviation of the return over ``episodes`` episodes."""
-    returns = np.array([run_episode(env, act) for _ in range(episodes)], dtype=np.float64)
-    return float(returns.mean()), float(returns.std())
+def evaluate(env: DMCEnv, act: Act, episodes: int,
+             first: Callable[[DMCEnv, Act], float] = run_episode) -> tuple[float, float]:
+    """Mean and standard deviation of the return over ``episodes`` episodes.
+
+    ``first`` plays the first episode and returns its return: training passes one that records
+    it as a video while running the same episode as ``run_episode``.
+
+    Raises:
+        ValueError: ``episodes`` below 1.
+    """
+    if episodes < 1:
+        raise ValueError(f"episodes must be at least 1, got {episodes}")
+    returns = [first(env, act)] + [run_episode(env, act) for _ in range(episodes - 1)]
+    arr = np.array(returns, dtype=np.float64)
+    return float(arr.mean()), float(arr.std())

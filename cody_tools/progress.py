@@ -79,6 +79,16 @@ class StepProgress:
         print(self.line(), file=self._stream, flush=True)
         self._last_line, self._logged_ret, self._logged_step = time.perf_counter(), self._ret, self._step
 
+    def note(self, text: str) -> None:
+        """Print one line for the person watching: above a live bar, else a plain line.
+
+        Said even when the display is disabled: a note is not progress.
+        """
+        if self._bar is not None and self._task is not None:
+            self._bar.console.print(text, markup=False, highlight=False, soft_wrap=True)
+        else:
+            print(text, file=self._stream, flush=True)
+
     def update(self, step: int, eval_return: float | None = None) -> None:
         if not self.enabled:
             return

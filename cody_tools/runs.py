@@ -1,7 +1,7 @@
 """Run folders: their names, their files, and their status. The one place that knows them.
 
 A run folder (what ``cody train`` writes) holds ``config.json``, ``run_info.json``,
-``train.csv``, ``eval.csv``, ``encoder.pt``, ``policy.pt`` and ``snapshot.pt``. train, transfer,
+``train.csv``, ``eval.csv``, ``encoder.pt``, ``policy.pt``, ``snapshot.pt`` and ``videos/``. train, transfer,
 sweep, report and the analysis tools name, read and judge run folders through this module.
 """
 
@@ -24,6 +24,8 @@ from .fileio import atomic_write_text
 ROOT = Path("checkpoints")
 CONFIG, RUN_INFO, TRAIN_CSV, EVAL_CSV = "config.json", "run_info.json", "train.csv", "eval.csv"
 ENCODER, POLICY, SNAPSHOT = "encoder.pt", "policy.pt", "snapshot.pt"
+# evaluation videos (videos/eval_<step>.mp4) and `cody video`'s default output
+VIDEOS = "videos"
 # what one seed of a transfer folder transferred (its source, mode and options): seed<N>/transfer.json
 TRANSFER_INFO = "transfer.json"
 TRAIN_COLUMNS = ["step", "episode", "episode_return", "wall_time", "steps_per_s"]
@@ -88,6 +90,11 @@ def encoder_file(path: str | os.PathLike) -> Path:
     """The ``encoder.pt`` of a run folder, or ``path`` itself when it is a file."""
     path = Path(path)
     return path / ENCODER if path.is_dir() else path
+
+
+def eval_video(folder: str | os.PathLike, step: int) -> Path:
+    """``<run folder>/videos/eval_<step>.mp4``: the video of the evaluation at env step ``step``."""
+    return Path(folder) / VIDEOS / f"eval_{step}.mp4"
 
 
 def trained_or_shipped_encoder(task: str, method: str, seed: int) -> Path:

@@ -17,19 +17,22 @@ from .checkpoints import (ENCODER_FORMAT, encoder_arch, load_snapshot, read_chec
                           save_policy, save_snapshot)
 from .config import ENCODER_UPDATES, FIELD_NAMES, TrainConfig, config_from_dict, legacy_fields
 from .device import device_name, resolve_device
-from .envs import TaskSpec, get_task, make_env
+from .envs import DMCEnv, TaskSpec, get_task, make_env
 from .errors import NonFiniteLossError, UsageError
 from . import runs
 from .runs import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, truncate_csv
-from .evaluate import evaluate
+from .evaluate import evaluate, run_episode
 from .methods import MethodSpec, get_method
 from .metrics import MetricAccumulator
 from .progress import StepProgress
 from .replay import ReplayBuffer
 from .seeding import derived_seeds, rng_state, seed_everything, set_rng_state
+from .video import record_episode, tensorboard_can_show_videos, write_video
 
 # fields a resumed run may change; every other field must match the saved config
-RESUMABLE_FIELDS = ("steps", "device", "progress", "tensorboard")
+RESUMABLE_FIELDS = ("steps", "device", "progress", "tensorboard", "video_every")
+# evaluation videos (video_every): frame side in pixels and playback rate
+VIDEO_SIZE, VIDEO_FPS = 256, 30
 SAC_METRICS = ["losses/critic", "losses/actor", "losses/alpha", "train/alpha", "train/entropy", "train/q_mean"]
 
 
@@ -58,6 +61,9 @@ def resolve_task_settings(cfg: TrainConfig) -> tuple[TaskSpec, MethodSpec, Train
     for name in ("actor_lr", "critic_lr", "aux_lr", "alpha_lr", "init_temperature"):
         if not getattr(cfg, name) > 0:
             raise UsageError(f"{name} must be positive, got {getattr(cfg, name)}")
+    if cfg.video_every < -1:
+        raise UsageError(f"video_every must be -1 (the last evaluation only), 0 (no videos) or "
+                         f"positive (every N-th evaluation), got {cfg.video_every}")
     if cfg.encoder_update not in ENCODER_UPDATES:
         raise UsageError(f"encoder_update must be one of {', '.join(ENCODER_UPDATES)}, got {cfg.encoder_update!r}")
     cfg = replace(cfg, task=task.name,
@@ -91,9 +97,9 @@ def check_resume_config(saved: TrainConfig, cfg: TrainConfig,
 def resume_config(run_dir: Path, explicit: dict[str, Any]) -> TrainConfig:
     """The config to continue ``run_dir`` with: the saved one, with the options a user gave.
 
-    Options a resume may change (steps, device, progress, tensorboard) replace the saved ones;
-    any other given option must equal the saved value. Options not given keep the saved value,
-    so a run started under older defaults continues as it was started.
+    Options a resume may change (steps, device, progress, tensorboard, video_every) replace the
+    saved ones; any other given option must equal the saved value. Options not given keep the
+    saved value, so a run started under older defaults continues as it was started.
 
     Raises:
         UsageError: no config.json, an unknown field, or a given option that contradicts the run.
@@ -133,7 +139,7 @@ class Trainer:
                       image_size=self.cfg.image_size, action_repeat=self.cfg.action_repeat,
                       episode_length=self.cfg.episode_length)
         self.env = make_env(self.task, seed=seeds["train_env"], **env_kw)
-        self.eval_env = make_env(self.task, seed=seeds["eval_env"], **env_kw)
+        self.eval_env = make_env(self.task, seed=seeds["eval_env"], render_size=VIDEO_SIZE, **env_kw)
         self.agent = Agent(self.cfg, self.env.obs_shape, self.env.action_dim, self.device)
         # a frozen encoder's latents never change: encode each observation once, on arrival
         self.replay = ReplayBuffer(self.cfg.replay_capacity, self.env.item_shape, self.env.item_dtype,
@@ -170,6 +176,8 @@ class Trainer:
         if self.cfg.tensorboard:
             from torch.utils.tensorboard import SummaryWriter
             self.tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.env_step + 1 if self.env_step else None)
+        # evaluation videos go to TensorBoard too when it can show them (torch needs moviepy 1.x)
+        self.tb_video = self.tb is not None and self.cfg.video_every != 0 and tensorboard_can_show_videos()
 
     def close(self) -> None:
         self.train_log.close()
@@ -217,9 +225,38 @@ class Trainer:
             truncate_csv(self.run_dir / name, self.env_step)
 
     # loop
+    def _video_due(self) -> bool:
+        """Whether this evaluation is recorded: the last one unless video_every is 0, and with
+        video_every N > 0 also those at steps 0, N*eval_every, 2N*eval_every, ..."""
+        every = self.cfg.video_every
+        if every == 0:
+            return False
+        if self.env_step >= self.cfg.steps:
+            return True
+        return every > 0 and (self.next_eval // self.cfg.eval_every) % every == 0
+
+    def _record_video(self, env: DMCEnv, act: Callable[[np.ndarray], np.ndarray]) -> float:
+        """Play the first evaluation episode into videos/eval_<step>.mp4 (and TensorBoard); its return."""
+        frames: list[np.ndarray] = []
+
+        def produce(write: Callable[[np.ndarray], None]) -> float:
+            def keep(frame: np.ndarray) -> None:
+                write(frame)
+                if self.tb_video:
+                    frames.append(frame)
+            return record_episode(env, act, VIDEO_SIZE, keep)
+
+        ret = write_video(runs.eval_video(self.run_dir, self.env_step), VIDEO_FPS, produce)
+        if frames:
+            video = torch.from_numpy(np.stack(frames)).permute(0, 3, 1, 2).unsqueeze(0)  # (1, T, 3, H, W)
+            self.tb.add_video("eval/video", video, self.env_step, fps=VIDEO_FPS)
+        return ret
+
     def _evaluate(self) -> None:
+        # a video records the first episode itself: the evaluation's returns are the same either way
+        first = self._record_video if self._video_due() else run_episode
         mean, std = evaluate(self.eval_env, lambda o: self.agent.act(o, deterministic=True),
-                             self.cfg.eval_episodes)
+                             self.cfg.eval_episodes, first)
         self.last_eval, self.last_eval_step = mean, self.env_step
         row = {"step": self.env_step, "return_mean": mean, "return_std": std,
                "episodes": self.cfg.eval_episodes, "wall_time": round(self.wall_time(), 3)}
@@ -267,6 +304,9 @@ class Trainer:
         cfg = self.cfg
         acc = self.metrics = MetricAccumulator()
         with StepProgress(cfg.steps, self.env_step, self._label(), cfg.progress) as bar:
+            if self.tb is not None and cfg.video_every != 0 and not self.tb_video:
+                bar.note(f"note: evaluation videos go to {self.run_dir / runs.VIDEOS} only: TensorBoard "
+                         "shows them with moviepy 1.x installed (pip install 'moviepy<2')")
             if self.env_step >= self.next_eval:
                 self._evaluate()
             step = self.env.reset()
@@ -310,7 +350,7 @@ def train(cfg: TrainConfig, run_dir: str | Path | None = None, *, resume: bool =
         cfg: the run's config (``make_config``).
         run_dir: output folder; default ``checkpoints/<task>-<method>-seed<N>``.
         resume: continue from the folder's ``snapshot.pt``; only ``steps``, ``device``,
-            ``progress`` and ``tensorboard`` may differ from the saved config.
+            ``progress``, ``tensorboard`` and ``video_every`` may differ from the saved config.
         force: delete an existing folder first. Without resume or force an existing
             folder is an error.
         callback: called with the env step after every agent step (tests use it to interrupt).

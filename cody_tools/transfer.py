@@ -9,6 +9,7 @@ from .checkpoints import LoadedEncoder, load_encoder
 from .config import PRESETS, make_config
 from .options import option
 from .envs import get_task
+from .external import is_external
 from .methods import METHODS, trained_as
 from .errors import UsageError
 from .analysis.plots import mean_band, new_figure, save_figure
@@ -87,6 +88,9 @@ def check_pair(cfg: TransferConfig) -> tuple[str, str, Path, LoadedEncoder]:
         raise UsageError(f"{src.name} -> {dst.name} crosses domains ({src.domain} vs {dst.domain}); "
                          "the frozen encoder has never seen that scene. Pass --allow-cross-domain to try anyway")
     path = runs.encoder_file(cfg.ckpt) if cfg.ckpt else runs.trained_or_shipped_encoder(src.name, cfg.method, cfg.seed)
+    if is_external(path):
+        raise UsageError(f"{path} is an external encoder; cody transfer takes cody checkpoints only for now "
+                         "(docs/external.md, 'Not yet')")
     if not path.is_file():
         shipped = runs.shipped_encoders(src.name, METHODS)
         where = "; shipped for {}: {}".format(src.name, ", ".join(

@@ -9,10 +9,13 @@ TINY_NETS = dict(hidden_dim=32, num_filters=8, latent_dim=16, action_hidden_dim=
 
 
 def tiny_config(method: str = "cody", **overrides) -> TrainConfig:
-    """cartpole-swingup, episodes of 80 env steps (10 agent steps), an eval every 2 episodes."""
+    """cartpole-swingup, episodes of 80 env steps (10 agent steps), an eval every 2 episodes.
+
+    No evaluation videos unless asked for (``video_every``): tests/test_video.py checks them.
+    """
     values = dict(task="cartpole-swingup", method=method, seed=3, steps=320, episode_length=80,
                   init_steps=40, eval_every=160, eval_episodes=1, batch_size=8,
-                  replay_capacity=1000, progress=False, **TINY_NETS)
+                  replay_capacity=1000, progress=False, video_every=0, **TINY_NETS)
     values.update(overrides)
     return make_config("paper", **values)
 

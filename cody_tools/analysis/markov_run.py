@@ -10,8 +10,9 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..checkpoints import LoadedEncoder, load_dynamics, load_encoder
+from ..checkpoints import LoadedEncoder, load_dynamics
 from ..envs import get_task
+from ..external import is_external, load_any_encoder
 from ..errors import UsageError
 from ..fileio import atomic_write_text
 from ..runs import encoder_file
@@ -20,7 +21,7 @@ from .markov import (MIN_INTERVAL_EPISODES, MODELS, Interval, episodes_for, mark
                      own_model_error_interval, prediction_error_interval, split_episodes, state_probe_intervals)
 from .plots import new_figure, save_figure
 from ..options import option
-from .rollouts import (Rollouts, check_policy, collect, describe_policy, encode_rollouts, require_pixels,
+from .rollouts import (Rollouts, check_policy, rollout_source, collect, describe_policy, encode_rollouts, require_pixels,
                        rollout_policy)
 
 METRIC_LABELS = {
@@ -78,7 +79,7 @@ class MarkovResult:
 
 
 def _own_model_predictions(path: Path, z: np.ndarray, actions: np.ndarray) -> np.ndarray | None:
-    dyn = load_dynamics(path)
+    dyn = None if is_external(path) else load_dynamics(path)
     if dyn is None:
         return None
     psi, g = dyn
@@ -122,7 +123,7 @@ def measure(path: Path, enc_meta: dict[str, Any], ro: Rollouts, z: np.ndarray, c
 def _group_by_task(paths: list[Path]) -> dict[str, list[tuple[Path, LoadedEncoder]]]:
     groups: dict[str, list[tuple[Path, LoadedEncoder]]] = {}
     for p in paths:
-        enc = load_encoder(p)
+        enc = load_any_encoder(p)
         require_pixels(enc, p)
         groups.setdefault(enc.meta["task"], []).append((p, enc))
     return groups
@@ -148,8 +149,8 @@ def run_markov(cfg: MarkovConfig) -> MarkovResult:
     paths = [encoder_file(c) for c in cfg.checkpoints]
     result = MarkovResult()
     for task, group in _group_by_task(paths).items():
-        first = group[0][0]
-        policy, warning = rollout_policy([p for p, _ in group], cfg.policy)
+        first = rollout_source([p for p, _ in group])
+        policy, warning = rollout_policy([first] + [p for p, _ in group if p != first], cfg.policy)
         result.warnings += [warning] if warning else []
         ro = collect(first, episodes=cfg.episodes, policy="random" if policy is None else str(policy),
                      seed=cfg.seed, show_progress=cfg.show_progress)

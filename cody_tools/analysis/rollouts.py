@@ -11,7 +11,8 @@ from typing import Callable
 
 import numpy as np
 
-from ..checkpoints import LoadedEncoder, load_encoder, load_policy
+from ..checkpoints import LoadedEncoder, load_policy
+from ..external import CODY_CAMERA, is_external, load_any_encoder
 from ..envs import make_env
 from ..errors import UsageError
 from ..fileio import atomic_write_bytes
@@ -117,6 +118,20 @@ def describe_policy(policy: Path | None) -> str:
     return "random actions" if policy is None else f"policy {policy} (deterministic)"
 
 
+def require_renderable(enc: LoadedEncoder, path: Path) -> None:
+    """Refuse an external encoder whose frames came from another camera than cody renders."""
+    camera = enc.meta.get("external", {}).get("camera", CODY_CAMERA)
+    if camera != CODY_CAMERA:
+        raise UsageError(f"{path} sees camera {camera}; cody renders camera {CODY_CAMERA}, so its "
+                         "observations cannot be adapted to it")
+
+
+def rollout_source(paths: list[Path]) -> Path:
+    """The checkpoint whose task settings render shared rollouts: the first cody checkpoint
+    (external encoders adapt to its frames), else the first."""
+    return next((p for p in paths if not is_external(p)), paths[0])
+
+
 def require_pixels(enc: LoadedEncoder, path: Path) -> None:
     """Refuse checkpoints without a pixel encoder (state-sac)."""
     if enc.meta["arch"]["type"] != "pixel":
@@ -134,6 +149,8 @@ def _file_digest(path: Path) -> str:
 def cache_path(encoder_path: Path, policy: Path | None, episodes: int, seed: int) -> Path:
     """Where the rollouts of this checkpoint, policy (None: random), episode count and seed are cached."""
     key = _file_digest(encoder_path)
+    if is_external(encoder_path):  # the sidecar and the network it names
+        key += _file_digest(encoder_path.with_suffix(".pt"))
     name = "random" if policy is None else "trained"
     if policy is not None:
         key += _file_digest(policy)
@@ -196,8 +213,9 @@ def collect(checkpoint: str | os.PathLike, *, episodes: int = 5, policy: str | N
     path = encoder_file(checkpoint)
     if episodes < 1:
         raise UsageError(f"episodes must be at least 1, got {episodes}")
-    enc = load_encoder(path)
+    enc = load_any_encoder(path)
     require_pixels(enc, path)
+    require_renderable(enc, path)
     policy = resolve_policy(path, policy)
     cache = cache_path(path, policy, episodes, seed)
     if use_cache and cache.is_file():
@@ -228,7 +246,7 @@ def stacked_observations(rollouts: Rollouts, frame_stack: int = 3, rows: np.ndar
 
 def encode_rollouts(rollouts: Rollouts, enc: LoadedEncoder, chunk: int = 512) -> np.ndarray:
     """Latents of every rollout step under another encoder (same observations, fair comparison)."""
-    k = enc.meta["config"]["frame_stack"]
+    k = enc.meta["config"]["frame_stack"]  # an external encoder resizes the frames to its own size
     out = [enc.encode(stacked_observations(rollouts, k, np.arange(i, min(i + chunk, len(rollouts)))))
            for i in range(0, len(rollouts), chunk)]
     return np.concatenate(out) if out else np.zeros((0, enc.meta["latent_dim"]), dtype=np.float32)

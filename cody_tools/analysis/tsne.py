@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..checkpoints import load_encoder
+from ..external import load_any_encoder
 from ..errors import UsageError
 from ..fileio import atomic_write_bytes
 from ..runs import encoder_file
@@ -98,7 +98,7 @@ def run_tsne(cfg: TsneConfig) -> TsneResult:
     """
     rows, cols = cfg.validate()
     path = encoder_file(cfg.checkpoint)
-    task = load_encoder(path).meta["task"]
+    task = load_any_encoder(path).meta["task"]
     check_coloring(cfg.color, task)
     rollouts = collect(path, episodes=cfg.episodes, policy=cfg.policy, seed=cfg.seed,
                        show_progress=cfg.show_progress)

@@ -5,8 +5,9 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Callable
 
-from ..analysis.rollouts import collect, describe_policy, encode_rollouts, require_pixels, rollout_policy
-from ..checkpoints import LoadedEncoder, load_encoder
+from ..analysis.rollouts import collect, describe_policy, encode_rollouts, require_pixels, rollout_policy, rollout_source
+from ..checkpoints import LoadedEncoder
+from ..external import load_any_encoder
 from ..errors import UsageError
 from ..runs import encoder_file
 from .config import BrowseConfig
@@ -24,14 +25,15 @@ def load_checkpoints(paths: list[str]) -> list[tuple[Path, LoadedEncoder]]:
     loaded = []
     for p in paths:
         path = encoder_file(p)
-        enc = load_encoder(path)
+        enc = load_any_encoder(path)
         require_pixels(enc, path)
         loaded.append((path, enc))
     tasks = {enc.meta["task"] for _, enc in loaded}
     if len(tasks) > 1:
         listing = ", ".join(f"{path} ({enc.meta['task']})" for path, enc in loaded)
         raise UsageError(f"checkpoints must share one task to share observations, got: {listing}")
-    sizes = {tuple(enc.meta["obs_shape"][1:]) for _, enc in loaded}
+    # external encoders adapt to the frames; cody checkpoints need the size they were trained on
+    sizes = {tuple(enc.meta["obs_shape"][1:]) for _, enc in loaded if "external" not in enc.meta}
     if len(sizes) > 1:
         raise UsageError(f"checkpoints must share one image size, got: {', '.join(sorted(map(str, sizes)))}")
     return loaded
@@ -41,7 +43,10 @@ def view_names(loaded: list[tuple[Path, LoadedEncoder]]) -> list[str]:
     """Unique dropdown labels: run folder, method and training step."""
     names: list[str] = []
     for path, enc in loaded:
-        base = f"{path.parent.name} ({enc.meta.get('method', '?')} @ {enc.meta.get('env_step', '?')})"
+        if "external" in enc.meta:
+            base = f"{enc.meta['external']['name']} (external)"
+        else:
+            base = f"{path.parent.name} ({enc.meta.get('method', '?')} @ {enc.meta.get('env_step', '?')})"
         name, n = base, 2
         while name in names:
             name, n = f"{base} #{n}", n + 1
@@ -63,16 +68,16 @@ def build_state(cfg: BrowseConfig, loaded: list[tuple[Path, LoadedEncoder]] | No
     """
     cfg.validate()
     loaded = loaded if loaded is not None else load_checkpoints(cfg.checkpoints)
-    first_path, _ = loaded[0]
-    policy, warning = rollout_policy([path for path, _ in loaded], cfg.policy)
+    first_path = rollout_source([path for path, _ in loaded])
+    policy, warning = rollout_policy([first_path] + [p for p, _ in loaded if p != first_path], cfg.policy)
     if warning and warn is not None:
         warn(warning)
     rollouts = collect(first_path, episodes=cfg.episodes, policy="random" if policy is None else str(policy),
                        seed=cfg.seed, show_progress=cfg.show_progress)
     views: list[CheckpointView] = []
     reference = None
-    for i, ((_, enc), name) in enumerate(zip(loaded, view_names(loaded))):
-        latents = rollouts.latents if i == 0 else encode_rollouts(rollouts, enc)
+    for (path, enc), name in zip(loaded, view_names(loaded)):
+        latents = rollouts.latents if path == first_path else encode_rollouts(rollouts, enc)
         points = project(latents, cfg.projection, cfg.seed, reference)
         reference = points if reference is None else reference
         views.append(CheckpointView(name, latents, points))

@@ -1,0 +1,159 @@
+"""External encoders: export a network of another codebase, load it without unpickling, analyse it."""
+
+from __future__ import annotations
+
+import json
+import re
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from torch import nn
+from typer.testing import CliRunner
+
+from cody_cli.main import app
+from cody_tools.errors import CheckpointError, UsageError
+from cody_tools.external import ExternalEncoder, export_encoder, is_external, load_any_encoder, load_external
+from helpers import one_line_error
+
+runner = CliRunner()
+SHIPPED_CODY = Path(__file__).resolve().parent.parent / "checkpoints" / "cartpole-balance-cody"
+
+
+class DrQStyleEncoder(nn.Module):
+    """Not cody's network: DrQ-v2's shape of encoder (4 convs of 32, the first with stride 2, a
+    linear trunk with layer norm and tanh), on float 0-1 inputs of 2 frames at 64 px, latent 24."""
+
+    def __init__(self, frames: int = 2, size: int = 64, latent: int = 24) -> None:
+        super().__init__()
+        layers, ch = [], 3 * frames
+        for stride in (2, 1, 1, 1):
+            layers += [nn.Conv2d(ch, 32, 3, stride=stride), nn.ReLU()]
+            ch = 32
+        self.convs = nn.Sequential(*layers)
+        side = (size - 3) // 2 + 1 - 6
+        self.trunk = nn.Sequential(nn.Linear(32 * side * side, latent), nn.LayerNorm(latent), nn.Tanh())
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.trunk(self.convs(obs - 0.5).flatten(1))
+
+
+META = dict(name="drq-style", task="cartpole-balance", frame_stack=2, image_size=64, latent_dim=24,
+            input="float01", channel_order="rgb", source="tests/test_external.py")
+
+
+@pytest.fixture(scope="module")
+def exported(tmp_path_factory) -> Path:
+    torch.manual_seed(0)
+    path = tmp_path_factory.mktemp("external") / "drq.pt"
+    return export_encoder(DrQStyleEncoder(), torch.rand(4, 6, 64, 64), META, path)
+
+
+def test_export_writes_a_network_and_its_sidecar(exported):
+    side = json.loads(exported.read_text())
+    assert exported.suffix == ".json" and side["file"] == "drq.pt" and side["latent_dim"] == 24
+    assert is_external(exported) and is_external(exported.with_suffix(".pt"))
+    enc = load_external(exported.with_suffix(".pt"))
+    assert enc.meta["task"] == "cartpole-balance" and enc.meta["obs_shape"] == [6, 64, 64]
+    assert not is_external(SHIPPED_CODY / "encoder.pt")
+    assert isinstance(load_any_encoder(exported), ExternalEncoder)
+
+
+def test_encode_adapts_cody_observations_to_what_the_encoder_declares(exported):
+    enc = load_external(exported)
+    rng = np.random.default_rng(0)
+    obs = rng.integers(0, 256, (5, 9, 84, 84), dtype=np.uint8)   # cody: 3 frames, 84 px, uint8
+    z = enc.encode(obs)
+    assert z.shape == (5, 24) and z.dtype == np.float32
+    # by hand: the newest 2 frames, resized to 64 px, scaled to 0-1, through the same network
+    x = torch.nn.functional.interpolate(torch.as_tensor(obs[:, 3:]).float(), size=(64, 64), mode="bilinear",
+                                        align_corners=False, antialias=True).round().clamp(0, 255) / 255.0
+    torch.manual_seed(0)
+    with torch.no_grad():
+        expected = DrQStyleEncoder().eval()(x).numpy()
+    np.testing.assert_allclose(z, expected, atol=1e-5)
+
+
+def test_bgr_and_uint8_inputs(tmp_path):
+    class Mean(nn.Module):  # returns per-channel means: shows the order and the scale it got
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:
+            return obs.float().mean(dim=(2, 3))
+
+    side = export_encoder(Mean(), torch.zeros(2, 3, 84, 84, dtype=torch.uint8),
+                          dict(META, frame_stack=1, image_size=84, latent_dim=3, input="uint8", channel_order="bgr"),
+                          tmp_path / "mean.pt")
+    obs = np.zeros((1, 9, 84, 84), np.uint8)
+    obs[0, 6] = 200  # red channel of the newest frame
+    np.testing.assert_allclose(load_external(side).encode(obs)[0], [0, 0, 200])
+
+
+def test_refusals_are_one_line_errors(exported, tmp_path):
+    # a sidecar without its network
+    lone = tmp_path / "lone.json"
+    lone.write_text(json.dumps({**json.loads(exported.read_text()), "file": "missing.pt"}))
+    with pytest.raises(CheckpointError, match="missing.pt does not exist"):
+        load_external(lone)
+    # a .pt that is not TorchScript (a cody checkpoint under an external sidecar)
+    fake = tmp_path / "fake.pt"
+    fake.write_bytes((SHIPPED_CODY / "encoder.pt").read_bytes()[:4096])
+    (tmp_path / "fake.json").write_text(json.dumps({**json.loads(exported.read_text()), "file": "fake.pt"}))
+    with pytest.raises(CheckpointError, match="not a TorchScript file"):
+        load_external(tmp_path / "fake.json")
+    # a script whose output disagrees with its sidecar
+    (tmp_path / "wrong.pt").write_bytes(exported.with_suffix(".pt").read_bytes())
+    (tmp_path / "wrong.json").write_text(json.dumps({**json.loads(exported.read_text()), "file": "wrong.pt",
+                                                     "latent_dim": 50}))
+    with pytest.raises(CheckpointError, match=r"returns \(2, 24\).*sidecar says \(2, 50\)"):
+        load_external(tmp_path / "wrong.json")
+    with pytest.raises(UsageError, match="input must be one of uint8, float01"):
+        export_encoder(DrQStyleEncoder(), torch.rand(2, 6, 64, 64), dict(META, input="float"), tmp_path / "x.pt")
+    with pytest.raises(CheckpointError, match=r"returns \(2, 24\)"):
+        export_encoder(DrQStyleEncoder(), torch.rand(2, 6, 64, 64), dict(META, latent_dim=8), tmp_path / "y.pt")
+    # another camera cannot be adapted: refused where rollouts are rendered
+    (tmp_path / "cam.pt").write_bytes(exported.with_suffix(".pt").read_bytes())
+    (tmp_path / "cam.json").write_text(json.dumps({**json.loads(exported.read_text()), "file": "cam.pt",
+                                                   "camera": 1}))
+    one_line_error(runner.invoke(app, ["tsne", str(tmp_path / "cam.json")]), "sees camera 1", "cody renders camera 0")
+    for path, needle in ((lone, "does not exist"), (tmp_path / "fake.json", "not a TorchScript file"),
+                         (tmp_path / "wrong.json", "sidecar says")):
+        one_line_error(runner.invoke(app, ["inspect", str(path)]), needle)
+        one_line_error(runner.invoke(app, ["tsne", str(path)]), needle)
+
+
+def test_inspect_describes_both_kinds(exported):
+    out = runner.invoke(app, ["inspect", str(exported)])
+    assert out.exit_code == 0, out.output
+    assert "external encoder" in out.output and "6 x 64 x 64 float32 0-1, 2 stacked RGB frames" in out.output
+    assert re.search(r"latent size\s+24", out.output) and "tests/test_external.py" in out.output
+    out = runner.invoke(app, ["inspect", str(SHIPPED_CODY)])
+    assert out.exit_code == 0, out.output
+    assert "cody encoder checkpoint" in out.output and "cartpole-balance" in out.output
+    assert "9 x 84 x 84 uint8 0-255, 3 stacked RGB frames" in out.output and re.search(r"latent size\s+50", out.output)
+    one_line_error(runner.invoke(app, ["inspect", str(SHIPPED_CODY / "config.json")]), "config.json")
+
+
+@pytest.mark.slow
+def test_markov_compares_an_external_encoder_with_the_shipped_cody(exported, tmp_path):
+    out = tmp_path / "markov"
+    result = runner.invoke(app, ["markov", str(exported), str(SHIPPED_CODY), "--episodes", "3", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "random actions" in result.output  # no policy drives the comparison
+    rows = json.loads((out / "markov.json").read_text())
+    assert [r["method"] for r in rows] == ["external:drq-style", "cody"]
+    assert rows[0]["latent_dim"] == 24 and rows[0]["metrics"]["own_model_error"] is None
+    assert rows[1]["metrics"]["own_model_error"] is not None
+    result = runner.invoke(app, ["tsne", str(exported), "--episodes", "1", "--points", "60", "--grid", "6x10",
+                                 "--perplexity", "10", "--out", str(tmp_path / "tsne")])
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "tsne" / "tsne_grid.png").is_file()
+    # the browser: both in one state, on rollouts rendered for the cody checkpoint, the external adapting
+    from cody_tools.viewer import BrowseConfig
+    from cody_tools.viewer.loading import build_state
+
+    st = build_state(BrowseConfig([str(exported), str(SHIPPED_CODY)], episodes=1, projection="pca",
+                                  show_progress=False))
+    assert [v.latents.shape[1] for v in st.views] == [24, 50] and st.views[0].name == "drq-style (external)"
+    assert st.rollouts.frames.shape[2:] == (84, 84)
+    one_line_error(runner.invoke(app, ["transfer", "--src", "cartpole-balance", "--dst", "cartpole-swingup",
+                                       "--ckpt", str(exported)]), "external encoder", "cody checkpoints only")
