@@ -14,12 +14,14 @@ from .sweep_cmd import register as register_sweep
 from .train_cmd import register as register_train
 from .transfer_cmd import register as register_transfer
 from .tsne_cmd import register as register_tsne
+from .video_cmd import register as register_video
 
 app = typer.Typer(add_completion=False, no_args_is_help=True, pretty_exceptions_show_locals=False,
                   help="Train CoDy agents from pixels and analyse their encoders.")
 register_train(app)
 register_bench(app)
 register_tsne(app)
+register_video(app)
 register_markov(app)
 register_transfer(app)
 register_browse(app)
