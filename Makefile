@@ -22,19 +22,24 @@ DEMO_RUN := checkpoints/demo-cartpole-swingup-cody
 DEMO_TRANSFER := checkpoints/demo-transfer-cartpole-balance-to-swingup
 CODY := checkpoints/cartpole-balance-cody
 PIXEL_SAC := checkpoints/cartpole-balance-pixel-sac
+RAD := checkpoints/cartpole-balance-rad
 
 # every tool once, on 2 CPU cores in under 10 minutes: a smoke training run, a transfer of the
 # shipped CoDy encoder, and t-SNE grids and a Markov table of the two shipped checkpoints
 demo: $(VENV)/.installed
-	@echo "== 1/4  cody train: a smoke CoDy run on cartpole-swingup"
+	@echo "== 1/5  cody train: a smoke CoDy run on cartpole-swingup"
 	$(BIN)/cody train --task cartpole-swingup --method cody --preset smoke --steps 2000 --run-dir $(DEMO_RUN) --force
-	@echo "== 2/4  cody transfer: the shipped cartpole-balance CoDy encoder, frozen, learns cartpole-swingup"
+	@echo "== 2/5  cody transfer: the shipped cartpole-balance CoDy encoder, frozen, learns cartpole-swingup"
 	$(BIN)/cody transfer --src cartpole-balance --dst cartpole-swingup --preset smoke --steps 2000 --run-dir $(DEMO_TRANSFER) --force
-	@echo "== 3/4  cody tsne: the shipped CoDy and pixel-sac checkpoints (random actions: a balancing agent's frames all look alike)"
+	@echo "== 3/5  cody tsne: the shipped CoDy and pixel-sac checkpoints (random actions: a balancing agent's frames all look alike)"
 	$(BIN)/cody tsne $(CODY) --episodes 6 --grid 20x30 --policy random
 	$(BIN)/cody tsne $(PIXEL_SAC) --episodes 6 --grid 20x30 --policy random
-	@echo "== 4/4  cody markov: CoDy against pixel-sac on the same observations (30 episodes of random actions, 10 held out; about 3 minutes)"
+	@echo "== 4/5  cody markov: CoDy against pixel-sac on the same observations (30 episodes of random actions, 10 held out; about 3 minutes)"
 	$(BIN)/cody markov $(CODY) $(PIXEL_SAC)
+	@echo "== 5/5  cody video: one episode of each shipped agent"
+	$(BIN)/cody video $(CODY)
+	$(BIN)/cody video $(PIXEL_SAC)
+	$(BIN)/cody video $(RAD)
 	@echo ""
 	@echo "Done. What the demo made:"
 	@echo "  trained encoder      $(DEMO_RUN)/encoder.pt"
@@ -42,9 +47,10 @@ demo: $(VENV)/.installed
 	@echo "  t-SNE grids          $(CODY)/analysis/tsne_grid.png"
 	@echo "                       $(PIXEL_SAC)/analysis/tsne_grid.png"
 	@echo "  Markov table + plot  $(CODY)/analysis/markov.json, markov.png"
+	@echo "  videos               $(CODY)/videos/agent.mp4 (and the same in the pixel-sac and rad folders)"
 	@echo ""
 	@echo "Explore both latent spaces in the web browser:"
-	@echo "  $(BIN)/cody browse $(CODY) $(PIXEL_SAC) --episodes 6 --policy random"
+	@echo "  $(BIN)/cody browse $(CODY) $(PIXEL_SAC) --episodes 6"
 
 # Debian's chromium, driven headless by the browser tests (tests/test_browse_browser.py)
 chromium:
