@@ -236,7 +236,8 @@ def curves_png(runs: list[Run], task: str, path: Path) -> Path:
         ax.fill_between(steps, mean - half, mean + half, alpha=0.2)
     ax.set_xlabel("environment steps")
     ax.set_ylabel("eval return")
-    ax.set_title(task)
+    ax.set_ylim(-25, 1025)  # DMC returns lie in [0, 1000]; a t band over 2 seeds reaches far past them
+    ax.set_title(f"{task} (mean and 95% t band over seeds)")
     ax.legend(fontsize=8)
     fig.tight_layout()
     return save_figure(fig, path)
