@@ -21,9 +21,11 @@ import numpy as np
 import torch
 from torch import nn
 
+from .checkpoints import load_encoder
 from .envs import get_task
 from .errors import CheckpointError, UsageError
 from .fileio import atomic_write, atomic_write_text
+from .runs import encoder_file
 
 FORMAT = "cody_tools.external_encoder"
 FORMAT_VERSION = 1
@@ -158,10 +160,11 @@ class ExternalEncoder:
     newest ``frame_stack`` frames, resized to ``image_size``, channels reordered, scaled.
     """
 
-    def __init__(self, module: torch.jit.ScriptModule, spec: ExternalSpec, path: Path) -> None:
+    def __init__(self, module: torch.jit.ScriptModule, spec: ExternalSpec, path: Path, network: Path) -> None:
         self.encoder = module
         self.spec = spec
-        self.path = path
+        self.path = path          # the sidecar
+        self.network = network    # the TorchScript file it names
         self.device = torch.device("cpu")
         task = get_task(spec.task)
         self.meta: dict[str, Any] = {
@@ -249,7 +252,7 @@ def load_external(path: str | os.PathLike) -> ExternalEncoder:
                                   f"{', '.join(map(str, spec.obs_shape))}) {spec.input}: "
                                   f"{str(exc).splitlines()[0][:160]}") from None
     _check_output(out, spec, 2, str(net))
-    return ExternalEncoder(module, spec, sidecar_of(path))
+    return ExternalEncoder(module, spec, sidecar_of(path), net)
 
 
 def load_any_encoder(path: str | os.PathLike):
@@ -258,7 +261,4 @@ def load_any_encoder(path: str | os.PathLike):
     Returns a ``LoadedEncoder`` or an ``ExternalEncoder``: both have ``encoder``, ``meta`` and
     ``encode``. Raises CheckpointError like ``load_encoder`` and ``load_external``.
     """
-    from .checkpoints import load_encoder
-    from .runs import encoder_file
-
     return load_external(path) if is_external(path) else load_encoder(encoder_file(path))

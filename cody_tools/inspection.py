@@ -30,7 +30,7 @@ def describe(path: str | os.PathLike) -> list[tuple[str, str]]:
                 ("observation", _obs(list(s.obs_shape), s.frame_stack,
                                      "uint8 0-255" if s.input == "uint8" else "float32 0-1")),
                 ("channel order", s.channel_order), ("camera", str(s.camera)), ("latent size", str(s.latent_dim)),
-                ("source", s.source or "(not given)"), ("files", f"{enc.path}, {enc.path.with_suffix('.pt')}")]
+                ("source", s.source or "(not given)"), ("files", f"{enc.path}, {enc.network}")]
     if path.is_dir():
         files = [name for name in (ENCODER, POLICY, SNAPSHOT) if (path / name).is_file()]
         if ENCODER not in files:

@@ -128,9 +128,10 @@ def run_transfer(cfg: TransferConfig) -> TransferResult:
     if seed_dir.exists() and not (cfg.resume or cfg.force):
         raise UsageError(f"run folder {seed_dir} already exists; pass --resume to continue it or --force to replace it")
     seed_dir.mkdir(parents=True, exist_ok=True)
+    source_method = trained_as({**enc.meta.get("config", {}), "method": enc.meta["method"]})
     runs.write_json(seed_dir, runs.TRANSFER_INFO, {
-        "transfer": asdict(cfg), "checkpoint": str(ckpt), "source_task": src,
-        "source_method": trained_as({**enc.meta.get("config", {}), "method": enc.meta["method"]}), "mode": "finetuned" if cfg.finetune else "frozen"})
+        "transfer": asdict(cfg), "checkpoint": str(ckpt), "source_task": src, "source_method": source_method,
+        "mode": "finetuned" if cfg.finetune else "frozen"})
     _train_arm(frozen, arm["transfer"], cfg)
     baseline_eval = None
     if baseline:

@@ -60,6 +60,24 @@ def test_export_writes_a_network_and_its_sidecar(exported):
     assert isinstance(load_any_encoder(exported), ExternalEncoder)
 
 
+def test_rollout_cache_follows_both_files_whichever_is_named(exported, tmp_path):
+    from cody_tools.analysis.rollouts import cache_path
+
+    assert cache_path(exported, None, 2, 0) == cache_path(exported.with_suffix(".pt"), None, 2, 0)
+    # the sidecar says how observations are adapted: changing it changes the cached latents' key
+    other = tmp_path / "drq.json"
+    (tmp_path / "drq.pt").write_bytes(exported.with_suffix(".pt").read_bytes())
+    other.write_text(json.dumps({**json.loads(exported.read_text()), "channel_order": "bgr"}))
+    assert cache_path(other, None, 2, 0).name != cache_path(exported, None, 2, 0).name
+    assert "drq.pt" in load_external(other).network.name and "drq.pt" in describe_files(other)
+
+
+def describe_files(path: Path) -> str:
+    from cody_tools.inspection import describe
+
+    return dict(describe(path))["files"]
+
+
 def test_encode_adapts_cody_observations_to_what_the_encoder_declares(exported):
     enc = load_external(exported)
     rng = np.random.default_rng(0)

@@ -160,7 +160,6 @@ def mlp_grouped(x: np.ndarray, y: np.ndarray, groups: np.ndarray, seed: int = 0)
     def predict(xte: np.ndarray) -> np.ndarray:
         return np.asarray(net.predict(scale.transform(xte))).reshape(len(xte), -1)
 
-    predict.epochs = net.n_iter_
     return predict
 
 

@@ -21,8 +21,7 @@ from .markov import (MIN_INTERVAL_EPISODES, MODELS, Interval, episodes_for, mark
                      own_model_error_interval, prediction_error_interval, split_episodes, state_probe_intervals)
 from .plots import new_figure, save_figure
 from ..options import option
-from .rollouts import (Rollouts, check_policy, rollout_source, collect, describe_policy, encode_rollouts, require_pixels,
-                       rollout_policy)
+from .rollouts import Rollouts, check_policy, collect_shared, describe_policy, encode_rollouts, require_pixels
 
 METRIC_LABELS = {
     "prediction_error": "prediction error (0 best)",
@@ -149,18 +148,17 @@ def run_markov(cfg: MarkovConfig) -> MarkovResult:
     paths = [encoder_file(c) for c in cfg.checkpoints]
     result = MarkovResult()
     for task, group in _group_by_task(paths).items():
-        first = rollout_source([p for p, _ in group])
-        policy, warning = rollout_policy([first] + [p for p, _ in group if p != first], cfg.policy)
-        result.warnings += [warning] if warning else []
-        ro = collect(first, episodes=cfg.episodes, policy="random" if policy is None else str(policy),
-                     seed=cfg.seed, show_progress=cfg.show_progress)
+        shared = collect_shared([p for p, _ in group], cfg.policy, episodes=cfg.episodes, seed=cfg.seed,
+                                show_progress=cfg.show_progress)
+        ro = shared.rollouts
+        result.warnings += [shared.warning] if shared.warning else []
         heldout = len(split_episodes(ro.episodes, cfg.seed)[1])
         note = _interval_warning(heldout, cfg.episodes)
         result.warnings += [note] if note and note not in result.warnings else []
         for p, enc in group:
-            z = ro.latents if p == first else encode_rollouts(ro, enc)
+            z = ro.latents if p == shared.source else encode_rollouts(ro, enc)
             row = measure(p, enc.meta, ro, z, cfg)
-            row.update(policy=describe_policy(policy), episodes=cfg.episodes, heldout_episodes=heldout,
+            row.update(policy=describe_policy(shared.policy), episodes=cfg.episodes, heldout_episodes=heldout,
                        model=cfg.model, history=cfg.history)
             result.rows.append(row)
     out = Path(cfg.out) if cfg.out else paths[0].parent / "analysis"

@@ -12,7 +12,7 @@ from typing import Callable
 import numpy as np
 
 from ..checkpoints import LoadedEncoder, load_policy
-from ..external import CODY_CAMERA, is_external, load_any_encoder
+from ..external import CODY_CAMERA, is_external, load_any_encoder, read_spec, sidecar_of
 from ..envs import make_env
 from ..errors import UsageError
 from ..fileio import atomic_write_bytes
@@ -105,12 +105,33 @@ def rollout_policy(group: list[Path], policy: str | None) -> tuple[Path | None, 
     if policy is None and len(group) > 1:
         return None, None
     chosen = resolve_policy(group[0], policy)
-    drivers = [p for p in group if chosen is not None and chosen.resolve() == (p.parent / "policy.pt").resolve()]
+    drivers = [p for p in group if chosen is not None and chosen.resolve() == (p.parent / POLICY).resolve()]
     if len(group) > 1 and drivers:
         return chosen, (f"the rollouts come from {chosen}, which acts on the latents of the compared encoder "
                         f"{drivers[0]}: the actions carry its view to every regressor, so the comparison "
                         "favours it; drop --policy for random actions")
     return chosen, None
+
+
+@dataclass
+class SharedRollouts:
+    """Rollouts that several checkpoints of one task are measured on, and how they were made."""
+
+    rollouts: Rollouts
+    source: Path              # the checkpoint whose latents ``rollouts.latents`` are
+    policy: Path | None       # the policy.pt that acted (None: uniform random actions)
+    warning: str | None       # set when that policy acts on a compared encoder
+
+
+def collect_shared(paths: list[Path], policy: str | None, *, episodes: int, seed: int,
+                   show_progress: bool = True) -> SharedRollouts:
+    """Collect the rollouts that ``paths`` (encoders of one task) share: rendered for
+    ``rollout_source``, the actions chosen by ``rollout_policy``."""
+    source = rollout_source(paths)
+    chosen, warning = rollout_policy([source] + [p for p in paths if p != source], policy)
+    rollouts = collect(source, episodes=episodes, policy="random" if chosen is None else str(chosen),
+                       seed=seed, show_progress=show_progress)
+    return SharedRollouts(rollouts, source, chosen, warning)
 
 
 def describe_policy(policy: Path | None) -> str:
@@ -148,9 +169,10 @@ def _file_digest(path: Path) -> str:
 
 def cache_path(encoder_path: Path, policy: Path | None, episodes: int, seed: int) -> Path:
     """Where the rollouts of this checkpoint, policy (None: random), episode count and seed are cached."""
-    key = _file_digest(encoder_path)
-    if is_external(encoder_path):  # the sidecar and the network it names
-        key += _file_digest(encoder_path.with_suffix(".pt"))
+    if is_external(encoder_path):  # the sidecar (how inputs are adapted) and the network it names
+        key = _file_digest(sidecar_of(encoder_path)) + _file_digest(read_spec(encoder_path)[1])
+    else:
+        key = _file_digest(encoder_path)
     name = "random" if policy is None else "trained"
     if policy is not None:
         key += _file_digest(policy)

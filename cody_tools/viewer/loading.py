@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Callable
 
-from ..analysis.rollouts import collect, describe_policy, encode_rollouts, require_pixels, rollout_policy, rollout_source
+from ..analysis.rollouts import collect_shared, describe_policy, encode_rollouts, require_pixels
 from ..checkpoints import LoadedEncoder
 from ..external import load_any_encoder
 from ..errors import UsageError
@@ -68,19 +68,18 @@ def build_state(cfg: BrowseConfig, loaded: list[tuple[Path, LoadedEncoder]] | No
     """
     cfg.validate()
     loaded = loaded if loaded is not None else load_checkpoints(cfg.checkpoints)
-    first_path = rollout_source([path for path, _ in loaded])
-    policy, warning = rollout_policy([first_path] + [p for p, _ in loaded if p != first_path], cfg.policy)
-    if warning and warn is not None:
-        warn(warning)
-    rollouts = collect(first_path, episodes=cfg.episodes, policy="random" if policy is None else str(policy),
-                       seed=cfg.seed, show_progress=cfg.show_progress)
+    shared = collect_shared([path for path, _ in loaded], cfg.policy, episodes=cfg.episodes, seed=cfg.seed,
+                            show_progress=cfg.show_progress)
+    if shared.warning and warn is not None:
+        warn(shared.warning)
+    rollouts = shared.rollouts
     views: list[CheckpointView] = []
     reference = None
     for (path, enc), name in zip(loaded, view_names(loaded)):
-        latents = rollouts.latents if path == first_path else encode_rollouts(rollouts, enc)
+        latents = rollouts.latents if path == shared.source else encode_rollouts(rollouts, enc)
         points = project(latents, cfg.projection, cfg.seed, reference)
         reference = points if reference is None else reference
         views.append(CheckpointView(name, latents, points))
     return ViewerState(rollouts, views, k=cfg.neighbours, coloring=cfg.coloring,
                        task=str(loaded[0][1].meta["task"]), projection=cfg.projection,
-                       compare=cfg.comparing, policy=describe_policy(policy))
+                       compare=cfg.comparing, policy=describe_policy(shared.policy))
