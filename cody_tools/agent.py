@@ -64,23 +64,28 @@ class Agent:
     """
 
     def __init__(self, cfg: TrainConfig, obs_shape: tuple[int, ...], action_dim: int,
-                 device: torch.device | str = "cpu") -> None:
+                 device: torch.device | str = "cpu", encoder: nn.Module | None = None) -> None:
+        """``encoder``: a trained encoder to hold frozen in place of a new one (an external
+        encoder's ``AdaptedEncoder``); it needs ``freeze_encoder`` and keeps its weights."""
+        if encoder is not None and not cfg.freeze_encoder:
+            raise ValueError("a given encoder is held frozen: it needs freeze_encoder=True")
         self.cfg = cfg
         self.spec = get_method(cfg.method)
         self.device = torch.device(device)
         self.action_dim = action_dim
         self.target_entropy = -float(action_dim)
         self.num_updates = 0
-        self._build(obs_shape)
+        self._build(obs_shape, encoder)
         self._build_optimizers()
         # compiled callables share parameters with the modules (state dicts stay unprefixed)
         self.encode_online = torch.compile(self.encoder) if cfg.compile else self.encoder
         self.encode_target = torch.compile(self.encoder_target) if cfg.compile else self.encoder_target
 
     # construction
-    def _build(self, obs_shape: tuple[int, ...]) -> None:
+    def _build(self, obs_shape: tuple[int, ...], given: nn.Module | None) -> None:
         cfg, dev = self.cfg, self.device
-        self.encoder = make_encoder(obs_shape, self.spec.pixels, cfg.latent_dim, cfg.num_filters)
+        self.encoder = given if given is not None else make_encoder(obs_shape, self.spec.pixels, cfg.latent_dim,
+                                                                    cfg.num_filters)
         latent = self.encoder.latent_dim
         self.actor = Actor(latent, self.action_dim, cfg.hidden_dim, cfg.actor_log_std_min,
                            cfg.actor_log_std_max)
@@ -92,14 +97,16 @@ class Agent:
             self.aux = AuxiliaryModel(self.spec, weights, latent, self.action_dim, cfg.action_embed_dim,
                                       cfg.action_hidden_dim, cfg.transition_hidden_dim,
                                       cfg.dynamics_layernorm)
-        for m in self.online_modules().values():
-            m.apply(weight_init)
+        for name, m in self.online_modules().items():
+            if not (name == "encoder" and given is not None):
+                m.apply(weight_init)
         # targets start as exact copies of their online networks
-        self.encoder_target = copy.deepcopy(self.encoder).requires_grad_(False)
         if cfg.freeze_encoder:
             # a frozen encoder is its own target: no gradient, eval mode, in no optimiser
             self.encoder.requires_grad_(False).eval()
             self.encoder_target = self.encoder
+        else:
+            self.encoder_target = copy.deepcopy(self.encoder).requires_grad_(False)
         self.critic_target = copy.deepcopy(self.critic).requires_grad_(False)
         if self.aux is not None and self.aux.dynamics is not None:
             dyn = self.aux.dynamics

@@ -86,6 +86,9 @@ def checkpoint_format(path: str | os.PathLike) -> str:
 # encoder
 def encoder_arch(encoder: nn.Module) -> dict[str, Any]:
     """Plain description from which ``build_encoder`` rebuilds the module."""
+    if encoder.__class__.__name__ == "AdaptedEncoder":  # an external network: named, not stored
+        return {"type": "external", "obs_shape": list(encoder.obs_shape), "latent_dim": int(encoder.latent_dim),
+                "sidecar": str(encoder.sidecar), "digest": encoder.digest}
     pixels = encoder.__class__.__name__ == "PixelEncoder"
     arch = {"type": "pixel" if pixels else "identity", "obs_shape": list(encoder.obs_shape),
             "latent_dim": int(encoder.latent_dim)}
@@ -189,13 +192,17 @@ def load_dynamics(path: str | os.PathLike, device: str | torch.device = "cpu") -
 
 # policy
 def save_policy(path: str | os.PathLike, encoder: nn.Module, actor: Actor, meta: dict[str, Any]) -> None:
-    """Write policy.pt: the encoder and actor needed to act, plus metadata."""
+    """Write policy.pt: the encoder and actor needed to act, plus metadata.
+
+    An external encoder's weights stay in its own file: policy.pt names it and its digest.
+    """
     arch = encoder_arch(encoder)
     data = _header(POLICY_FORMAT, {**meta, "obs_shape": arch["obs_shape"], "arch": arch,
                                    "action_dim": int(actor.net[-1].out_features // 2),
                                    "hidden_dim": int(actor.net[0].out_features),
                                    "log_std_bounds": [actor.log_std_min, actor.log_std_max]})
-    data["encoder"] = {k: v.detach().cpu() for k, v in encoder.state_dict().items()}
+    data["encoder"] = {} if arch["type"] == "external" else \
+        {k: v.detach().cpu() for k, v in encoder.state_dict().items()}
     data["actor"] = {k: v.detach().cpu() for k, v in actor.state_dict().items()}
     atomic_save(data, path)
 
@@ -220,8 +227,11 @@ def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu") -> 
     """Load policy.pt safely. Raises CheckpointError like ``load_encoder``."""
     data = read_checkpoint(path, POLICY_FORMAT)
     try:
-        encoder = build_encoder(data["arch"])
-        encoder.load_state_dict(data["encoder"])
+        if data["arch"]["type"] == "external":
+            encoder = _policy_external_encoder(path, data["arch"])
+        else:
+            encoder = build_encoder(data["arch"])
+            encoder.load_state_dict(data["encoder"])
         lo, hi = data["log_std_bounds"]
         actor = Actor(data["arch"]["latent_dim"], data["action_dim"], data["hidden_dim"], lo, hi)
         actor.load_state_dict(data["actor"])
@@ -230,6 +240,18 @@ def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu") -> 
     dev = torch.device(device)
     meta = {k: v for k, v in data.items() if k not in ("encoder", "actor")}
     return LoadedPolicy(encoder.to(dev).eval(), actor.to(dev).eval(), meta, dev)
+
+
+def _policy_external_encoder(path: str | os.PathLike, arch: dict[str, Any]) -> nn.Module:
+    """The external encoder a policy acts through, checked to be the file it was trained on."""
+    from .external import external_digest, load_external  # external imports this module
+
+    side = Path(arch["sidecar"])
+    if not side.is_file():
+        raise CheckpointError(f"{path}: acts through the external encoder {side}, which is missing")
+    if external_digest(side) != arch["digest"]:
+        raise CheckpointError(f"{path}: the external encoder {side} changed since this policy was trained on it")
+    return load_external(side).training_module()
 
 
 # snapshot

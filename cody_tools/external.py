@@ -24,7 +24,7 @@ from torch import nn
 from .checkpoints import load_encoder
 from .envs import get_task
 from .errors import CheckpointError, UsageError
-from .fileio import atomic_write, atomic_write_text
+from .fileio import atomic_write, atomic_write_text, file_digest
 from .runs import encoder_file
 
 FORMAT = "cody_tools.external_encoder"
@@ -152,6 +152,45 @@ def export_encoder(module: nn.Module, example_obs: torch.Tensor | np.ndarray, me
     return atomic_write_text(sidecar_of(path), json.dumps(side, indent=2) + "\n")
 
 
+def adapt_obs(obs: torch.Tensor, spec: ExternalSpec, where: str | os.PathLike) -> torch.Tensor:
+    """cody observations (N, 3k, H, W) uint8 RGB -> ``spec``'s input: the newest ``frame_stack``
+    frames, resized to ``image_size``, channels reordered, dtype and scaling as declared."""
+    k, size = spec.frame_stack, spec.image_size
+    if obs.shape[1] % 3 or obs.shape[1] // 3 < k:
+        raise UsageError(f"{where}: needs {k} stacked frames, the observations hold {obs.shape[1] // 3}")
+    x = obs[:, obs.shape[1] - 3 * k:]                      # the newest k frames
+    if spec.channel_order == "bgr":
+        x = x.reshape(len(x), k, 3, *x.shape[2:]).flip(2).reshape(x.shape)
+    if tuple(x.shape[2:]) != (size, size):
+        x = torch.nn.functional.interpolate(x.float(), size=(size, size), mode="bilinear",
+                                            align_corners=False, antialias=True)
+        x = x.round().clamp(0, 255).to(torch.uint8)
+    return x.float() / 255.0 if spec.input == "float01" else x.to(torch.uint8)
+
+
+class AdaptedEncoder(nn.Module):
+    """An external network behind its input adapter: cody observations in, latents out.
+
+    What the trainer holds in place of a ``PixelEncoder`` when a transfer runs on an external
+    encoder; it is always frozen (no gradient, eval mode). ``sidecar`` and ``digest`` say which
+    file it came from, so a policy trained on it can find and check it again.
+    """
+
+    def __init__(self, module: nn.Module, spec: ExternalSpec, sidecar: Path) -> None:
+        super().__init__()
+        self.net = module.eval()
+        for param in self.net.parameters():  # ScriptModules lack requires_grad_
+            param.requires_grad_(False)
+        self.spec = spec
+        self.sidecar = Path(sidecar).resolve()
+        self.digest = external_digest(sidecar)
+        self.obs_shape = spec.obs_shape
+        self.latent_dim = spec.latent_dim
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(adapt_obs(obs, self.spec, self.sidecar)).float()
+
+
 class ExternalEncoder:
     """An external encoder, loaded: the same ``encoder``, ``meta`` and ``encode`` as a cody
     ``LoadedEncoder``, so every analysis tool takes it.
@@ -177,17 +216,11 @@ class ExternalEncoder:
 
     def adapt(self, obs: torch.Tensor) -> torch.Tensor:
         """cody observations (N, 3k, H, W) uint8 -> the encoder's input convention."""
-        k, size = self.spec.frame_stack, self.spec.image_size
-        if obs.shape[1] % 3 or obs.shape[1] // 3 < k:
-            raise UsageError(f"{self.path}: needs {k} stacked frames, the observations hold {obs.shape[1] // 3}")
-        x = obs[:, obs.shape[1] - 3 * k:]                      # the newest k frames
-        if self.spec.channel_order == "bgr":
-            x = x.reshape(len(x), k, 3, *x.shape[2:]).flip(2).reshape(x.shape)
-        if tuple(x.shape[2:]) != (size, size):
-            x = torch.nn.functional.interpolate(x.float(), size=(size, size), mode="bilinear",
-                                                align_corners=False, antialias=True)
-            x = x.round().clamp(0, 255).to(torch.uint8)
-        return x.float() / 255.0 if self.spec.input == "float01" else x.to(torch.uint8)
+        return adapt_obs(obs, self.spec, self.path)
+
+    def training_module(self) -> "AdaptedEncoder":
+        """The network with its input adapter as one module, for training heads on it (transfer)."""
+        return AdaptedEncoder(self.encoder, self.spec, self.path)
 
     @torch.no_grad()
     def encode(self, obs: np.ndarray | torch.Tensor, batch_size: int = 256) -> np.ndarray:
@@ -228,6 +261,11 @@ def read_spec(path: str | os.PathLike) -> tuple[ExternalSpec, Path]:
     return spec, net
 
 
+def external_digest(path: str | os.PathLike) -> str:
+    """Digest of an external encoder: its sidecar (how inputs are adapted) and the network it names."""
+    return file_digest(sidecar_of(path)) + file_digest(read_spec(path)[1])
+
+
 def load_external(path: str | os.PathLike) -> ExternalEncoder:
     """Load an external encoder from its sidecar or its network file, and check it.
 
@@ -253,6 +291,15 @@ def load_external(path: str | os.PathLike) -> ExternalEncoder:
                                   f"{str(exc).splitlines()[0][:160]}") from None
     _check_output(out, spec, 2, str(net))
     return ExternalEncoder(module, spec, sidecar_of(path), net)
+
+
+def require_renderable(enc: Any, path: str | os.PathLike) -> None:
+    """Refuse an external encoder whose frames came from another camera than cody renders
+    (``enc``: an ``ExternalEncoder`` or a cody ``LoadedEncoder``, which always fits)."""
+    camera = enc.meta.get("external", {}).get("camera", CODY_CAMERA)
+    if camera != CODY_CAMERA:
+        raise UsageError(f"{path} sees camera {camera}; cody renders camera {CODY_CAMERA}, so its "
+                         "observations cannot be adapted to it")
 
 
 def load_any_encoder(path: str | os.PathLike):

@@ -10,6 +10,7 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 import torch
+from torch import nn
 
 from .version import __version__
 from .agent import Agent
@@ -22,6 +23,7 @@ from .errors import NonFiniteLossError, UsageError
 from . import runs
 from .runs import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, truncate_csv
 from .evaluate import evaluate, run_episode
+from .external import is_external, load_external, require_renderable
 from .methods import MethodSpec, get_method
 from .metrics import MetricAccumulator
 from .progress import StepProgress
@@ -140,13 +142,14 @@ class Trainer:
                       episode_length=self.cfg.episode_length)
         self.env = make_env(self.task, seed=seeds["train_env"], **env_kw)
         self.eval_env = make_env(self.task, seed=seeds["eval_env"], render_size=VIDEO_SIZE, **env_kw)
-        self.agent = Agent(self.cfg, self.env.obs_shape, self.env.action_dim, self.device)
+        external = self._external_encoder()
+        self.agent = Agent(self.cfg, self.env.obs_shape, self.env.action_dim, self.device, encoder=external)
         # a frozen encoder's latents never change: encode each observation once, on arrival
         self.replay = ReplayBuffer(self.cfg.replay_capacity, self.env.item_shape, self.env.item_dtype,
                                    self.env.action_dim, self.env.frame_stack, device=self.device,
                                    seed=seeds["replay"],
                                    latent_dim=self.agent.encoder.latent_dim if self.agent.caches_latents else 0)
-        if self.cfg.encoder_init:
+        if self.cfg.encoder_init and external is None:
             self._init_encoder(Path(self.cfg.encoder_init))
         self.action_rng = np.random.default_rng(seeds["train_env"])
         self.env_step, self.episode, self.next_eval, self.wall_offset = 0, 0, 0, 0.0
@@ -156,6 +159,17 @@ class Trainer:
             self._restore()
         self._t0 = time.perf_counter()
         self._open_logs()
+
+    def _external_encoder(self) -> nn.Module | None:
+        """The external encoder ``encoder_init`` names, behind its adapter; None for a cody one."""
+        path = self.cfg.encoder_init
+        if not path or not is_external(path):
+            return None
+        if not self.cfg.freeze_encoder:
+            raise UsageError(f"{path} is an external encoder: it trains frozen only (no --finetune)")
+        ext = load_external(path)
+        require_renderable(ext, Path(path))
+        return ext.training_module()
 
     def _init_encoder(self, path: Path) -> None:
         data = read_checkpoint(path, ENCODER_FORMAT)
@@ -199,7 +213,8 @@ class Trainer:
         """encoder.pt, policy.pt and snapshot.pt, each written atomically."""
         agent, meta = self.agent, self._meta()
         extras = agent.checkpoint_extras()
-        save_encoder(self.run_dir / runs.ENCODER, agent.encoder, meta, extras)
+        if encoder_arch(agent.encoder)["type"] != "external":  # an external encoder stays in its own file
+            save_encoder(self.run_dir / runs.ENCODER, agent.encoder, meta, extras)
         save_policy(self.run_dir / runs.POLICY, agent.encoder, agent.actor, meta)
         save_snapshot(self.run_dir / runs.SNAPSHOT, {
             "config": self.cfg.to_dict(), "env_step": self.env_step, "episode": self.episode,

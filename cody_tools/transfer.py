@@ -9,7 +9,7 @@ from .checkpoints import LoadedEncoder, load_encoder
 from .config import PRESETS, make_config
 from .options import option
 from .envs import get_task
-from .external import is_external
+from .external import ExternalEncoder, is_external, load_external, require_renderable
 from .methods import METHODS, trained_as
 from .errors import UsageError
 from .analysis.plots import mean_band, new_figure, save_figure
@@ -38,7 +38,8 @@ class TransferConfig:
 
     src: str = option(..., "Task the encoder was trained on, e.g. walker-walk.")
     dst: str = option(..., "Task to learn on the frozen encoder, e.g. walker-run.")
-    ckpt: str | None = option(None, "encoder.pt or its run folder (default: checkpoints/<src>-<method>-seed<N>/, "
+    ckpt: str | None = option(None, "encoder.pt or its run folder, or an external encoder's .json/.pt (frozen only; "
+                              "docs/external.md) (default: checkpoints/<src>-<method>-seed<N>/, "
                               "else the shipped checkpoints/<src>-<method>/).")
     method: str = option("cody", "Method of the source run (names the default checkpoint).")
     seed: int = option(1, "Seed of both new agents.")
@@ -75,13 +76,13 @@ class TransferResult:
     summary: str
 
 
-def check_pair(cfg: TransferConfig) -> tuple[str, str, Path, LoadedEncoder]:
+def check_pair(cfg: TransferConfig) -> tuple[str, str, Path, LoadedEncoder | ExternalEncoder]:
     """Resolve task names and the checkpoint, and refuse pairs that cannot transfer.
 
     Raises:
         UsageError: unknown task, a cross-domain pair without ``allow_cross_domain``, a missing
-            checkpoint (with the command that would make it), a checkpoint of another task, or a
-            state-sac checkpoint. CheckpointError: an unreadable checkpoint.
+            checkpoint (with the command that would make it), a checkpoint of another task, a
+            state-sac checkpoint, or an external encoder of another camera or with ``finetune``. CheckpointError: an unreadable checkpoint.
     """
     src, dst = get_task(cfg.src), get_task(cfg.dst)
     if src.domain != dst.domain and not cfg.allow_cross_domain:
@@ -89,8 +90,7 @@ def check_pair(cfg: TransferConfig) -> tuple[str, str, Path, LoadedEncoder]:
                          "the frozen encoder has never seen that scene. Pass --allow-cross-domain to try anyway")
     path = runs.encoder_file(cfg.ckpt) if cfg.ckpt else runs.trained_or_shipped_encoder(src.name, cfg.method, cfg.seed)
     if is_external(path):
-        raise UsageError(f"{path} is an external encoder; cody transfer takes cody checkpoints only for now "
-                         "(docs/external.md, 'Not yet')")
+        return src.name, dst.name, path, _external_source(path, src.name, cfg)
     if not path.is_file():
         shipped = runs.shipped_encoders(src.name, METHODS)
         where = "; shipped for {}: {}".format(src.name, ", ".join(
@@ -105,6 +105,33 @@ def check_pair(cfg: TransferConfig) -> tuple[str, str, Path, LoadedEncoder]:
     return src.name, dst.name, path, enc
 
 
+def _external_source(path: Path, src: str, cfg: TransferConfig) -> ExternalEncoder:
+    """Load an external encoder for transfer and refuse what cannot be: another task or camera,
+    or ``--finetune`` (an external network trains frozen only)."""
+    enc = load_external(path)
+    if enc.meta["task"] != src:
+        raise UsageError(f"{path} was trained on {enc.meta['task']}, not on --src {src}")
+    require_renderable(enc, path)
+    if cfg.finetune:
+        raise UsageError(f"{path} is an external encoder: it transfers frozen only (drop --finetune)")
+    return enc
+
+
+def network_settings(enc: LoadedEncoder | ExternalEncoder) -> tuple[dict, dict]:
+    """(Settings of the transfer arm, settings of the scratch arm) that the encoder fixes.
+
+    Both arms see the same observations (frame stack, image size); the transfer arm's heads take
+    the encoder's latent size. A cody source also fixes the scratch arm's networks (its run's
+    latent size and filters); an external source leaves the scratch arm at pixel-sac's defaults.
+    """
+    cfg = enc.meta["config"]
+    if enc.meta["arch"].get("external"):
+        obs = {k: cfg[k] for k in ("frame_stack", "image_size")}
+        return {**obs, "latent_dim": enc.meta["latent_dim"]}, obs
+    nets = {k: cfg[k] for k in ("latent_dim", "num_filters", "frame_stack", "image_size")}
+    return nets, nets
+
+
 def run_transfer(cfg: TransferConfig) -> TransferResult:
     """Train SAC heads on ``dst`` over the frozen ``src`` encoder, and (by default) pixel-sac from scratch.
 
@@ -117,12 +144,11 @@ def run_transfer(cfg: TransferConfig) -> TransferResult:
     src, dst, ckpt, enc = check_pair(cfg)
     baseline = check_baseline(cfg.baseline)
     run_dir = Path(cfg.run_dir) if cfg.run_dir else runs.transfer_dir(src, dst, cfg.method, cfg.seed)
-    enc_meta = enc.meta["config"]
-    # same networks as the source run, so its encoder fits; pixel-sac heads on dst
-    nets = {k: enc_meta[k] for k in ("latent_dim", "num_filters", "frame_stack", "image_size")}
+    # the source's observations and latent size, so its encoder fits; pixel-sac heads on dst
+    nets, scratch_nets = network_settings(enc)
     base = make_config(cfg.preset, task=dst, method="pixel-sac", seed=cfg.seed, steps=cfg.steps,
-                       progress=cfg.progress, **nets, **(cfg.overrides or {}))
-    frozen = replace(base, encoder_init=str(ckpt.resolve()), freeze_encoder=not cfg.finetune)
+                       progress=cfg.progress, **scratch_nets, **(cfg.overrides or {}))
+    frozen = replace(base, **nets, encoder_init=str(ckpt.resolve()), freeze_encoder=not cfg.finetune)
     arm = {a: runs.transfer_arm(run_dir, cfg.seed, a) for a in ("transfer", "baseline")}
     seed_dir = arm["transfer"].parent
     if seed_dir.exists() and not (cfg.resume or cfg.force):

@@ -235,7 +235,7 @@ def make_video(cfg: VideoConfig) -> Path:
         meta = (load_policy(source) if source == own else load_encoder(source)).meta
     out = Path(cfg.out) if cfg.out else default_out(source, cfg.policy)
     c = meta["config"]
-    env = make_env(meta["task"], seed=cfg.seed, pixels=meta["arch"]["type"] == "pixel",
+    env = make_env(meta["task"], seed=cfg.seed, pixels=meta["arch"]["type"] != "identity",
                    frame_stack=c["frame_stack"], image_size=c["image_size"], action_repeat=c["action_repeat"],
                    episode_length=c["episode_length"], render_size=cfg.size)
     if policy is not None and tuple(policy.meta["obs_shape"]) != env.obs_shape:

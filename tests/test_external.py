@@ -173,5 +173,64 @@ def test_markov_compares_an_external_encoder_with_the_shipped_cody(exported, tmp
                                   show_progress=False))
     assert [v.latents.shape[1] for v in st.views] == [24, 50] and st.views[0].name == "drq-style (external)"
     assert st.rollouts.frames.shape[2:] == (84, 84)
-    one_line_error(runner.invoke(app, ["transfer", "--src", "cartpole-balance", "--dst", "cartpole-swingup",
-                                       "--ckpt", str(exported)]), "external encoder", "cody checkpoints only")
+
+
+def test_transfer_trains_heads_on_the_frozen_external_encoder(exported, tmp_path, monkeypatch):
+    from helpers import tiny_config
+
+    from cody_tools.checkpoints import load_policy, load_snapshot
+    from cody_tools.train import Trainer, train
+
+    encoded = []  # (observation, latent) as the trainer caches them
+    real = Trainer._latent
+    monkeypatch.setattr(Trainer, "_latent", lambda self, obs: (encoded.append((obs, real(self, obs))), encoded[-1][1])[1])
+    cfg = dict(steps=160, encoder_init=str(exported), freeze_encoder=True, tensorboard=False,
+               frame_stack=2, image_size=64, latent_dim=24)
+    run = tmp_path / "ext"
+    train(tiny_config("pixel-sac", **cfg), run)
+    # the cached latents are the external network's own outputs on those observations
+    ext = load_external(exported)
+    obs = np.stack([o for o, _ in encoded])
+    np.testing.assert_allclose(np.stack([z for _, z in encoded]), ext.encode(obs), rtol=1e-5, atol=1e-6)
+    snap = load_snapshot(run / "snapshot.pt")
+    cached = torch.cat(list(snap["replay"]["latent"])).numpy()
+    np.testing.assert_array_equal(cached, np.stack([z for _, z in encoded]))
+    # the network is held frozen: its weights in the snapshot are the exported ones, bit for bit
+    exported_weights = ext.encoder.state_dict()
+    held = snap["agent"]["modules"]["encoder"]
+    assert all(torch.equal(held[f"net.{k}"], v) for k, v in exported_weights.items())
+    result = train(tiny_config("pixel-sac", **{**cfg, "steps": 240}), run, resume=True)
+    assert result.env_step == 240
+    # the encoder stays in its own file: policy.pt names it and acts through it
+    assert not (run / "encoder.pt").exists()
+    policy = load_policy(run / "policy.pt")
+    assert policy.meta["arch"]["type"] == "external" and policy.act(obs[0]).shape == (1,)
+    np.testing.assert_allclose(policy.encoder(torch.as_tensor(obs[:3])).numpy(), ext.encode(obs[:3]), rtol=1e-5)
+
+
+def test_transfer_refuses_what_an_external_encoder_cannot_do(exported, tmp_path):
+    base = ["transfer", "--dst", "cartpole-swingup", "--ckpt", str(exported), "--preset", "smoke",
+            "--run-dir", str(tmp_path / "t")]
+    one_line_error(runner.invoke(app, [*base, "--src", "cartpole-balance", "--finetune"]),
+                   "external encoder", "frozen only")
+    one_line_error(runner.invoke(app, [*base, "--src", "cartpole-swingup"]),
+                   "trained on cartpole-balance", "not on --src cartpole-swingup")
+    assert not (tmp_path / "t").exists()
+
+
+def test_a_policy_refuses_an_external_encoder_that_changed(exported, tmp_path):
+    from cody_tools.checkpoints import load_policy, save_policy
+    from cody_tools.networks import Actor
+
+    copy_pt, copy_side = tmp_path / "drq.pt", tmp_path / "drq.json"
+    copy_pt.write_bytes(exported.with_suffix(".pt").read_bytes())
+    copy_side.write_text(exported.read_text())
+    save_policy(tmp_path / "policy.pt", load_external(copy_side).training_module(), Actor(24, 1, 32, -10, 2),
+                {"task": "cartpole-swingup", "method": "pixel-sac"})
+    assert load_policy(tmp_path / "policy.pt").meta["arch"]["sidecar"] == str(copy_side.resolve())
+    copy_side.write_text(json.dumps({**json.loads(exported.read_text()), "channel_order": "bgr"}))
+    with pytest.raises(CheckpointError, match="changed since this policy was trained"):
+        load_policy(tmp_path / "policy.pt")
+    copy_side.unlink()
+    with pytest.raises(CheckpointError, match="which is missing"):
+        load_policy(tmp_path / "policy.pt")

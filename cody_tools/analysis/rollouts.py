@@ -12,10 +12,10 @@ from typing import Callable
 import numpy as np
 
 from ..checkpoints import LoadedEncoder, load_policy
-from ..external import CODY_CAMERA, is_external, load_any_encoder, read_spec, sidecar_of
+from ..external import external_digest, is_external, load_any_encoder, require_renderable
 from ..envs import make_env
 from ..errors import UsageError
-from ..fileio import atomic_write_bytes
+from ..fileio import atomic_write_bytes, file_digest
 from ..progress import StepProgress
 from ..runs import POLICY, encoder_file
 
@@ -139,14 +139,6 @@ def describe_policy(policy: Path | None) -> str:
     return "random actions" if policy is None else f"policy {policy} (deterministic)"
 
 
-def require_renderable(enc: LoadedEncoder, path: Path) -> None:
-    """Refuse an external encoder whose frames came from another camera than cody renders."""
-    camera = enc.meta.get("external", {}).get("camera", CODY_CAMERA)
-    if camera != CODY_CAMERA:
-        raise UsageError(f"{path} sees camera {camera}; cody renders camera {CODY_CAMERA}, so its "
-                         "observations cannot be adapted to it")
-
-
 def rollout_source(paths: list[Path]) -> Path:
     """The checkpoint whose task settings render shared rollouts: the first cody checkpoint
     (external encoders adapt to its frames), else the first."""
@@ -159,23 +151,12 @@ def require_pixels(enc: LoadedEncoder, path: Path) -> None:
         raise UsageError(f"{path} is a {enc.meta['method']} checkpoint: it has no pixel encoder to analyse")
 
 
-def _file_digest(path: Path) -> str:
-    h = hashlib.sha256()
-    with path.open("rb") as f:
-        for chunk in iter(lambda: f.read(1 << 20), b""):
-            h.update(chunk)
-    return h.hexdigest()
-
-
 def cache_path(encoder_path: Path, policy: Path | None, episodes: int, seed: int) -> Path:
     """Where the rollouts of this checkpoint, policy (None: random), episode count and seed are cached."""
-    if is_external(encoder_path):  # the sidecar (how inputs are adapted) and the network it names
-        key = _file_digest(sidecar_of(encoder_path)) + _file_digest(read_spec(encoder_path)[1])
-    else:
-        key = _file_digest(encoder_path)
+    key = external_digest(encoder_path) if is_external(encoder_path) else file_digest(encoder_path)
     name = "random" if policy is None else "trained"
     if policy is not None:
-        key += _file_digest(policy)
+        key += file_digest(policy)
     digest = hashlib.sha256(f"{key}-{name}-{episodes}-{seed}-v{CACHE_VERSION}".encode()).hexdigest()[:16]
     return encoder_path.parent / "analysis" / "cache" / f"rollouts-{name}-{episodes}ep-seed{seed}-{digest}.npz"
 
