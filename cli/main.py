@@ -8,6 +8,7 @@ import typer
 
 from .bench_cmd import register as register_bench
 from .browse_cmd import register as register_browse
+from .evaluate_cmd import register as register_evaluate
 from .inspect_cmd import register as register_inspect
 from .markov_cmd import register as register_markov
 from .sweep_cmd import register as register_sweep
@@ -22,6 +23,7 @@ register_train(app)
 register_bench(app)
 register_tsne(app)
 register_video(app)
+register_evaluate(app)
 register_markov(app)
 register_transfer(app)
 register_browse(app)

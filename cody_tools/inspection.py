@@ -33,9 +33,10 @@ def describe(path: str | os.PathLike) -> list[tuple[str, str]]:
                 ("source", s.source or "(not given)"), ("files", f"{enc.path}, {enc.network}")]
     if path.is_dir():
         files = [name for name in (ENCODER, POLICY, SNAPSHOT) if (path / name).is_file()]
-        if ENCODER not in files:
-            raise CheckpointError(f"{path}: a folder without {ENCODER}: not a run folder")
-        lines = describe(path / ENCODER)
+        main = next((name for name in (ENCODER, POLICY) if name in files), None)
+        if main is None:
+            raise CheckpointError(f"{path}: a folder without {ENCODER} or {POLICY}: not a run folder")
+        lines = describe(path / main)
         return [("run folder", f"{path} ({', '.join(files)})"), *lines]
     data = read_checkpoint(path, None, mmap=True)
     kind = {ENCODER_FORMAT: "cody encoder checkpoint", POLICY_FORMAT: "cody policy checkpoint",
@@ -44,12 +45,15 @@ def describe(path: str | os.PathLike) -> list[tuple[str, str]]:
     if data["format"] == SNAPSHOT_FORMAT:
         return lines + [("env step", str(data.get("env_step", "?")))]
     cfg = data.get("config", {})
-    encoder_type = data.get("arch", {}).get("type", "?")
+    arch = data.get("arch", {})
+    observation = _obs(list(data.get("obs_shape", [])), cfg.get("frame_stack"), "uint8 0-255")
+    if arch.get("type") == "identity":
+        observation = "proprioceptive state (no pixel encoder)"
     lines += [("task", str(data.get("task", "?"))), ("method", str(data.get("method", "?"))),
-              ("env step", str(data.get("env_step", "?"))),
-              ("observation", _obs(list(data.get("obs_shape", [])), cfg.get("frame_stack"), "uint8 0-255")
-               if encoder_type == "pixel" else "proprioceptive state (no pixel encoder)"),
-              ("latent size", str(data.get("latent_dim", "?")))]
+              ("env step", str(data.get("env_step", "?"))), ("observation", observation),
+              ("latent size", str(data.get("latent_dim", arch.get("latent_dim", "?"))))]
+    if arch.get("type") == "external":
+        lines.append(("encoder", f"external, frozen, in {arch.get('sidecar')} (not in this file)"))
     if data.get("extras"):
         lines.append(("extras", ", ".join(sorted(data["extras"]))))
     lines.append(("source", f"cody_tools {data.get('cody_tools_version', '?')}, torch "

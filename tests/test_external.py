@@ -234,3 +234,17 @@ def test_a_policy_refuses_an_external_encoder_that_changed(exported, tmp_path):
     copy_side.unlink()
     with pytest.raises(CheckpointError, match="which is missing"):
         load_policy(tmp_path / "policy.pt")
+
+
+def test_inspect_describes_a_transfer_run_on_an_external_encoder(exported, tmp_path):
+    from cody_tools.checkpoints import save_policy
+    from cody_tools.inspection import describe
+    from cody_tools.networks import Actor
+
+    run = tmp_path / "transfer"
+    run.mkdir()
+    save_policy(run / "policy.pt", load_external(exported).training_module(), Actor(24, 1, 32),
+                {"task": "cartpole-swingup", "method": "pixel-sac", "config": {"frame_stack": 2}})
+    lines = dict(describe(run))
+    assert "policy.pt" in lines["run folder"] and lines["latent size"] == "24"
+    assert str(exported.resolve()) in lines["encoder"] and lines["observation"].startswith("6 x 64 x 64")
