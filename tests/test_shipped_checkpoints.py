@@ -16,6 +16,7 @@ from cody_tools.envs import make_env
 from cody_tools.evaluate import run_episode
 from cody_tools.envs import TASKS
 from cody_tools.methods import METHODS
+from cody_tools.policy_returns import EvaluateConfig, policy_returns
 from cody_tools.runs import parse_run_name
 
 ROOT = Path(__file__).resolve().parent.parent / "checkpoints"
@@ -82,20 +83,23 @@ def test_shipped_policy_encoder_matches_encoder_file(name):
 
 @pytest.mark.slow
 @pytest.mark.parametrize("name", SHIPPED)
-def test_shipped_policy_balances_the_pole(name):
-    """A few deterministic episodes: repeatable, and near the return the run's last evaluation logged."""
+def test_shipped_policy_acts_as_logged_and_beats_random_actions(name):
+    """A few deterministic episodes: repeatable, near the return the run's last evaluation
+    logged, and well above uniform random actions on the same environment."""
     folder = ROOT / name
     pol = load_policy(folder / "policy.pt")
     final = float(_eval_rows(folder)[-1]["return_mean"])
+    c = pol.meta["config"]
 
     def episode(seed: int) -> float:
-        env = make_env("cartpole-balance", seed=seed)
+        env = make_env(pol.meta["task"], seed=seed, frame_stack=c["frame_stack"], image_size=c["image_size"],
+                       action_repeat=c["action_repeat"], episode_length=c["episode_length"])
         return run_episode(env, pol.act)
 
     returns = [episode(seed) for seed in (11, 12)]
     assert episode(11) == pytest.approx(returns[0], abs=1e-6), "a deterministic episode is not repeatable"
-    random_level = 400.0  # uniform random actions score about 300 on cartpole-balance
-    assert np.mean(returns) > random_level
+    rand = policy_returns(EvaluateConfig(str(folder), policy="random", episodes=2, seed=11, show_progress=False))
+    assert np.mean(returns) > 2 * rand.mean, f"returns {returns} against random actions' {rand.returns}"
     assert np.mean(returns) > 0.8 * final, f"returns {returns} fall far below the logged {final:.0f}"
 
 
