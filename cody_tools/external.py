@@ -96,6 +96,13 @@ def is_external(path: str | os.PathLike) -> bool:
         return False
 
 
+def checkpoint_name(path: str | os.PathLike) -> str:
+    """A short name for tables and titles: an external encoder's file stem (``drq`` for
+    ``drq.json``), a cody checkpoint's run folder (``cartpole-balance-cody``)."""
+    path = Path(path)
+    return path.stem if is_external(path) else path.parent.name
+
+
 def _example(spec: ExternalSpec, n: int = 2) -> torch.Tensor:
     shape = (n, *spec.obs_shape)
     if spec.input == "uint8":

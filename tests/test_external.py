@@ -157,6 +157,7 @@ def test_markov_compares_an_external_encoder_with_the_shipped_cody(exported, tmp
     result = runner.invoke(app, ["markov", str(exported), str(SHIPPED_CODY), "--episodes", "3", "--out", str(out)])
     assert result.exit_code == 0, result.output
     assert "random actions" in result.output  # no policy drives the comparison
+    assert "| drq | cartpole-balance | external:drq-style |" in result.output  # named by its file
     rows = json.loads((out / "markov.json").read_text())
     assert [r["method"] for r in rows] == ["external:drq-style", "cody"]
     assert rows[0]["latent_dim"] == 24 and rows[0]["metrics"]["own_model_error"] is None

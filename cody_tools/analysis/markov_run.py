@@ -12,7 +12,7 @@ import torch
 
 from ..checkpoints import LoadedEncoder, load_dynamics
 from ..envs import get_task
-from ..external import is_external, load_any_encoder
+from ..external import checkpoint_name, is_external, load_any_encoder
 from ..errors import UsageError
 from ..fileio import atomic_write_text
 from ..runs import encoder_file
@@ -168,7 +168,7 @@ def run_markov(cfg: MarkovConfig) -> MarkovResult:
 
 
 def _label(row: dict[str, Any]) -> str:
-    return f"{Path(row['checkpoint']).parent.name} ({row['method']})"
+    return f"{checkpoint_name(row['checkpoint'])} ({row['method']})"
 
 
 def format_value(m: dict[str, Any] | None) -> str:
@@ -191,7 +191,7 @@ def format_table(rows: list[dict[str, Any]]) -> str:
     lines = [head, "|" + "---|" * (5 + len(TABLE_KEYS))]
     for r in rows:
         cells = [format_value(r["metrics"][k]) for k in TABLE_KEYS]
-        lines.append(f"| {Path(r['checkpoint']).parent.name} | {r['task']} | {r['method']} | {r['env_step']} | "
+        lines.append(f"| {checkpoint_name(r['checkpoint'])} | {r['task']} | {r['method']} | {r['env_step']} | "
                      f"{r['heldout_episodes']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..external import load_any_encoder
+from ..external import checkpoint_name, load_any_encoder
 from ..errors import UsageError
 from ..fileio import atomic_write_bytes
 from ..runs import encoder_file
@@ -111,7 +111,7 @@ def run_tsne(cfg: TsneConfig) -> TsneResult:
     out = Path(cfg.out) if cfg.out else path.parent / "analysis"
     values, label = color_values(rollouts, cfg.color, task)[idx], color_label(cfg.color, task)
     grid_png = save_png(grid_image(rollouts.frames[idx], cells, rows, cols, cfg.cell_px), out / "tsne_grid.png")
-    title = f"t-SNE of {len(idx)} latents ({path.parent.name}), colour: {label}"
+    title = f"t-SNE of {len(idx)} latents ({checkpoint_name(path)}), colour: {label}"
     scatter = scatter_png(coords, values, label, title, out / "tsne_scatter.png")
     buf = io.BytesIO()
     np.savez(buf, latents=latents, coords=coords, cells=cells, rewards=rollouts.rewards[idx],
