@@ -82,7 +82,8 @@ def check_pair(cfg: TransferConfig) -> tuple[str, str, Path, LoadedEncoder | Ext
     Raises:
         UsageError: unknown task, a cross-domain pair without ``allow_cross_domain``, a missing
             checkpoint (with the command that would make it), a checkpoint of another task, a
-            state-sac checkpoint, or an external encoder of another camera or with ``finetune``. CheckpointError: an unreadable checkpoint.
+            state-sac checkpoint, or an external encoder of another camera or with ``finetune``.
+            CheckpointError: an unreadable checkpoint.
     """
     src, dst = get_task(cfg.src), get_task(cfg.dst)
     if src.domain != dst.domain and not cfg.allow_cross_domain:
