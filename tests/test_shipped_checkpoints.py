@@ -21,7 +21,7 @@ from cody_tools.runs import parse_run_name
 
 ROOT = Path(__file__).resolve().parent.parent / "checkpoints"
 SHIPPED = {"cartpole-balance-cody": "cody", "cartpole-balance-pixel-sac": "pixel-sac",
-           "cartpole-balance-rad": "rad"}
+           "cartpole-balance-rad": "rad", "walker-walk-cody": "cody"}
 FILES = ("encoder.pt", "policy.pt", "config.json", "run_info.json", "eval.csv", "train.csv")
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -64,8 +64,11 @@ def test_shipped_encoder_metadata(name, method):
 
 
 def test_shipped_checkpoints_are_what_their_names_say():
-    cody = config_from_dict(json.loads((ROOT / "cartpole-balance-cody" / "config.json").read_text()))
-    assert (cody.encoder_update, cody.aux_lr) == ("separate", 1e-3)  # 0.2's defaults
+    for name in ("cartpole-balance-cody", "walker-walk-cody"):
+        cody = config_from_dict(json.loads((ROOT / name / "config.json").read_text()))
+        assert (cody.encoder_update, cody.aux_lr) == ("separate", 1e-3), name  # 0.2's defaults
+    walker = json.loads((ROOT / "walker-walk-cody" / "config.json").read_text())
+    assert walker["steps"] >= 50_000 and walker["action_repeat"] == 2  # the issue's minimum budget
     pixel_sac = json.loads((ROOT / "cartpole-balance-pixel-sac" / "config.json").read_text())
     assert "encoder_update" in pixel_sac, "a 0.1 pixel-sac run shifted its inputs: that is rad"
     rad = json.loads((ROOT / "cartpole-balance-rad" / "config.json").read_text())
