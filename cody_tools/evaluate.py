@@ -46,3 +46,12 @@ def evaluate(env: DMCEnv, act: Act, episodes: int,
     returns = [first(env, act)] + [run_episode(env, act) for _ in range(episodes - 1)]
     arr = np.array(returns, dtype=np.float64)
     return float(arr.mean()), float(arr.std())
+
+
+def reference_act(name: str, low: np.ndarray, high: np.ndarray, seed: int) -> Act:
+    """The action function of a reference policy: uniform in [low, high], or all zeros."""
+    if name == "zero":
+        zero = np.zeros_like(low, dtype=np.float32)
+        return lambda obs: zero
+    rng = np.random.default_rng(seed)
+    return lambda obs: rng.uniform(low, high).astype(np.float32)

@@ -15,14 +15,13 @@ import numpy as np
 from .checkpoints import load_encoder, load_policy
 from .envs import get_task, make_env
 from .errors import UsageError
-from .evaluate import Act, run_episode
+from .evaluate import Act, reference_act, run_episode
 from .options import option
 from .progress import StepProgress
 from .runs import POLICY
 from .video import resolve_checkpoint
 
 POLICIES = ("own", "random", "zero")
-REFERENCE = ("random", "zero")
 
 
 @dataclass
@@ -87,15 +86,6 @@ class Returns:
         return {"task": self.task, "policy": self.policy, "checkpoint": self.source, "env_step": self.env_step,
                 "episodes": len(self.returns), "seed": self.seed, "return_mean": self.mean,
                 "return_std": self.std, "returns": self.returns}
-
-
-def reference_act(name: str, low: np.ndarray, high: np.ndarray, seed: int) -> Act:
-    """The action function of a reference policy: uniform in [low, high], or all zeros."""
-    if name == "zero":
-        zero = np.zeros_like(low, dtype=np.float32)
-        return lambda obs: zero
-    rng = np.random.default_rng(seed)
-    return lambda obs: rng.uniform(low, high).astype(np.float32)
 
 
 def policy_returns(cfg: EvaluateConfig) -> Returns:

@@ -19,7 +19,7 @@ import numpy as np
 from .checkpoints import ENCODER_FORMAT, POLICY_FORMAT, checkpoint_format, load_encoder, load_policy
 from .envs import DMCEnv, Step, make_env
 from .errors import UsageError
-from .evaluate import Act, run_episode
+from .evaluate import Act, reference_act, run_episode
 from .fileio import atomic_write
 from .options import option
 from .progress import StepProgress
@@ -245,8 +245,7 @@ def make_video(cfg: VideoConfig) -> Path:
     if policy is not None:
         act: Act = lambda obs: policy.act(obs, deterministic=True)  # noqa: E731
     else:
-        rng = np.random.default_rng(cfg.seed)
-        act = lambda obs: rng.uniform(env.action_low, env.action_high).astype(np.float32)  # noqa: E731
+        act = reference_act("random", env.action_low, env.action_high, cfg.seed)
 
     with env, StepProgress(cfg.episodes, description="video (episodes)", enabled=cfg.show_progress,
                            training=False) as bar:
