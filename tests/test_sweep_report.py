@@ -255,12 +255,16 @@ def test_report_never_pools_runs_of_different_settings(tmp_path):
     assert res.table_md.read_text().count("784 +- 18") == 3  # the paper's CoDy row beside each
 
 
-def test_shipped_transfer_results_remake_their_table(tmp_path):
-    shipped = Path(__file__).resolve().parents[1] / "docs" / "results" / "transfer-cartpole"
-    res = make_report(shipped, [50_000, 100_000], tmp_path / "report")
+@pytest.mark.parametrize("folder, at, curves", [
+    ("transfer-cartpole", [50_000, 100_000], ["curves_cartpole-swingup.png"]),
+    ("transfer-walker", [15_000, 30_000], ["curves_walker-run.png", "curves_walker-stand.png"]),
+])
+def test_shipped_transfer_results_remake_their_table(tmp_path, folder, at, curves):
+    shipped = Path(__file__).resolve().parents[1] / "docs" / "results" / folder
+    res = make_report(shipped, at, tmp_path / "report")
     for name in ("table.md", "table.csv", "compute.md"):
         assert (tmp_path / "report" / name).read_text() == (shipped / "report" / name).read_text(), name
-    assert [p.name for p in res.curves] == ["curves_cartpole-swingup.png"]
+    assert sorted(p.name for p in res.curves) == curves
 
 
 def test_report_errors_and_cli(tmp_path):
