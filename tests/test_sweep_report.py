@@ -260,11 +260,16 @@ def test_report_never_pools_runs_of_different_settings(tmp_path):
     ("transfer-walker", [15_000, 30_000], ["curves_walker-run.png", "curves_walker-stand.png"]),
 ])
 def test_shipped_transfer_results_remake_their_table(tmp_path, folder, at, curves):
-    shipped = Path(__file__).resolve().parents[1] / "docs" / "results" / folder
+    docs = Path(__file__).resolve().parents[1] / "docs"
+    shipped = docs / "results" / folder
     res = make_report(shipped, at, tmp_path / "report")
     for name in ("table.md", "table.csv", "compute.md"):
         assert (tmp_path / "report" / name).read_text() == (shipped / "report" / name).read_text(), name
     assert sorted(p.name for p in res.curves) == curves
+    # docs/transfer.md quotes the shipped table between its markers, unedited
+    page = (docs / "transfer.md").read_text()
+    quoted = page.split(f"<!-- {folder}-table -->\n")[1].split(f"\n<!-- /{folder}-table -->")[0]
+    assert quoted == (shipped / "report" / "table.md").read_text().strip()
 
 
 def test_report_errors_and_cli(tmp_path):
