@@ -382,6 +382,15 @@ class DMCEnv:
 
     # ---- RNG state --------------------------------------------------------
 
+    def reseed(self, seed: int) -> None:
+        """Reseed the task's ``np.random.RandomState`` (drives resets), as a new environment
+        made with this seed would have it: the next :meth:`reset` draws from it.
+
+        Args:
+            seed: An integer in ``[0, 2**32)``.
+        """
+        self._env.task.random.seed(int(seed))
+
     def random_state(self) -> dict[str, Any]:
         """Snapshot the task's ``np.random.RandomState`` (drives resets).
 

@@ -4,23 +4,28 @@ from __future__ import annotations
 
 import hashlib
 import io
+import multiprocessing
 import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from concurrent.futures.process import BrokenProcessPool
+from contextlib import contextmanager
 from dataclasses import dataclass, fields
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable, Iterator
 
 import numpy as np
+import torch
 
 from ..checkpoints import LoadedEncoder, load_policy
 from ..external import external_digest, is_external, load_any_encoder, require_renderable
-from ..envs import make_env
+from ..envs import DMCEnv, make_env
 from ..errors import UsageError
 from ..fileio import atomic_write_bytes, file_digest
 from ..progress import StepProgress
 from ..runs import POLICY, encoder_file
 
 POLICIES = ("trained", "random")
-CACHE_VERSION = 1
+CACHE_VERSION = 2  # 2: each episode seeded on its own (episode_seeds)
 
 
 @dataclass
@@ -124,13 +129,14 @@ class SharedRollouts:
 
 
 def collect_shared(paths: list[Path], policy: str | None, *, episodes: int, seed: int,
-                   show_progress: bool = True) -> SharedRollouts:
+                   show_progress: bool = True, workers: int = 1) -> SharedRollouts:
     """Collect the rollouts that ``paths`` (encoders of one task) share: rendered for
-    ``rollout_source``, the actions chosen by ``rollout_policy``."""
+    ``rollout_source``, the actions chosen by ``rollout_policy``, in ``workers`` processes
+    (see ``collect``; the rollouts do not depend on it)."""
     source = rollout_source(paths)
     chosen, warning = rollout_policy([source] + [p for p in paths if p != source], policy)
     rollouts = collect(source, episodes=episodes, policy="random" if chosen is None else str(chosen),
-                       seed=seed, show_progress=show_progress)
+                       seed=seed, show_progress=show_progress, workers=workers)
     return SharedRollouts(rollouts, source, chosen, warning)
 
 
@@ -161,41 +167,130 @@ def cache_path(encoder_path: Path, policy: Path | None, episodes: int, seed: int
     return encoder_path.parent / "analysis" / "cache" / f"rollouts-{name}-{episodes}ep-seed{seed}-{digest}.npz"
 
 
-def _run_episodes(enc: LoadedEncoder, act: Callable[[np.ndarray], np.ndarray] | None, episodes: int,
-                  seed: int, show_progress: bool) -> Rollouts:
+Act = Callable[[np.ndarray], np.ndarray]
+_WORKER: dict[str, Any] = {}  # a worker process's encoder, actions and environment (_init_worker)
+
+
+def default_workers() -> int:
+    """The default number of rollout worker processes: the CPU cores this process may run on."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def check_workers(workers: int) -> None:
+    """Refuse a worker count below 1."""
+    if workers < 1:
+        raise UsageError(f"workers must be at least 1 (1 rolls out in this process), got {workers}")
+
+
+def episode_seeds(seed: int, episode: int) -> tuple[int, np.random.Generator]:
+    """The environment seed and the action RNG of episode ``episode`` of a collection seeded
+    ``seed``, both drawn from ``SeedSequence([seed, episode])``: no episode depends on another."""
+    env_seq, action_seq = np.random.SeedSequence([seed, episode]).spawn(2)
+    return int(env_seq.generate_state(1)[0]), np.random.default_rng(action_seq)
+
+
+@contextmanager
+def _torch_threads(n: int) -> Iterator[None]:
+    """Run torch on ``n`` threads, then restore the previous count."""
+    old = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(old)
+
+
+def _load_actor(policy: Path | None, enc: LoadedEncoder, path: Path) -> Act | None:
+    """The deterministic actions of ``policy`` (None: random actions), checked to fit the encoder's task."""
+    if policy is None:
+        return None
+    pol = load_policy(policy)
+    if pol.meta["task"] != enc.meta["task"] or tuple(pol.meta["obs_shape"]) != tuple(enc.meta["obs_shape"]):
+        raise UsageError(f"policy {policy} acts on {pol.meta['task']} {tuple(pol.meta['obs_shape'])}, "
+                         f"the encoder {path} sees {enc.meta['task']} {tuple(enc.meta['obs_shape'])}")
+    return lambda obs: pol.act(obs, deterministic=True)
+
+
+def _rollout_env(enc: LoadedEncoder) -> DMCEnv:
+    """An environment with the checkpoint's task settings; each episode reseeds it."""
     cfg = enc.meta["config"]
-    env = make_env(enc.meta["task"], seed=seed, frame_stack=cfg["frame_stack"], image_size=cfg["image_size"],
-                   action_repeat=cfg["action_repeat"], episode_length=cfg["episode_length"])
-    rng = np.random.default_rng(seed)
-    cols: dict[str, list] = {f.name: [] for f in fields(Rollouts)}
-    with StepProgress(episodes, description="rollouts (episodes)", enabled=show_progress, training=False) as bar:
-        for ep in range(episodes):
-            step, obs = env.reset(), []
-            while not step.last:
-                action = (act(step.obs) if act is not None else
-                          rng.uniform(env.action_low, env.action_high)).astype(np.float32)
-                obs.append(step.obs)
-                cols["frames"].append(step.frame)
-                cols["qpos"].append(step.qpos)
-                cols["qvel"].append(step.qvel)
-                cols["steps"].append(step.step)
-                cols["episodes"].append(ep)
-                cols["actions"].append(action)
-                step = env.step(action)
-                cols["rewards"].append(step.reward)
-            cols["latents"].append(enc.encode(np.stack(obs)))
-            bar.update(ep + 1)
-    env.close()
-    return Rollouts(
-        frames=np.stack(cols["frames"]).astype(np.uint8), latents=np.concatenate(cols["latents"]),
-        actions=np.stack(cols["actions"]), rewards=np.asarray(cols["rewards"], dtype=np.float32),
-        episodes=np.asarray(cols["episodes"], dtype=np.int64), steps=np.asarray(cols["steps"], dtype=np.int64),
-        qpos=np.stack(cols["qpos"]), qvel=np.stack(cols["qvel"]))
+    return make_env(enc.meta["task"], seed=0, frame_stack=cfg["frame_stack"], image_size=cfg["image_size"],
+                    action_repeat=cfg["action_repeat"], episode_length=cfg["episode_length"])
+
+
+def _run_episode(env: DMCEnv, enc: LoadedEncoder, act: Act | None, seed: int, episode: int) -> dict[str, np.ndarray]:
+    """Every step of one episode, seeded by ``episode_seeds(seed, episode)``: the Rollouts fields."""
+    env_seed, rng = episode_seeds(seed, episode)
+    env.reseed(env_seed)
+    step = env.reset()
+    cols: dict[str, list] = {name: [] for name in ("obs", "frames", "qpos", "qvel", "steps", "actions", "rewards")}
+    while not step.last:
+        action = (act(step.obs) if act is not None else
+                  rng.uniform(env.action_low, env.action_high)).astype(np.float32)
+        for name, value in (("obs", step.obs), ("frames", step.frame), ("qpos", step.qpos),
+                            ("qvel", step.qvel), ("steps", step.step), ("actions", action)):
+            cols[name].append(value)
+        step = env.step(action)
+        cols["rewards"].append(step.reward)
+    n = len(cols["steps"])
+    return dict(frames=np.stack(cols["frames"]).astype(np.uint8), latents=enc.encode(np.stack(cols["obs"])),
+                actions=np.stack(cols["actions"]), rewards=np.asarray(cols["rewards"], dtype=np.float32),
+                episodes=np.full(n, episode, dtype=np.int64), steps=np.asarray(cols["steps"], dtype=np.int64),
+                qpos=np.stack(cols["qpos"]), qvel=np.stack(cols["qvel"]))
+
+
+def _run_in_process(enc: LoadedEncoder, act: Act | None, episodes: int, seed: int,
+                    bar: StepProgress) -> list[dict[str, np.ndarray]]:
+    """The episodes one after another in one environment, torch on one thread as in a worker."""
+    env, parts = _rollout_env(enc), []
+    try:
+        with _torch_threads(1):
+            for ep in range(episodes):
+                parts.append(_run_episode(env, enc, act, seed, ep))
+                bar.update(ep + 1)
+    finally:
+        env.close()
+    return parts
+
+
+def _init_worker(path: Path, policy: Path | None) -> None:
+    """Load the encoder, the policy and an environment once in a worker process."""
+    torch.set_num_threads(1)
+    enc = load_any_encoder(path)
+    _WORKER.update(enc=enc, act=_load_actor(policy, enc, path), env=_rollout_env(enc))
+
+
+def _worker_episode(seed: int, episode: int) -> dict[str, np.ndarray]:
+    return _run_episode(_WORKER["env"], _WORKER["enc"], _WORKER["act"], seed, episode)
+
+
+def _run_in_workers(path: Path, policy: Path | None, episodes: int, seed: int, workers: int,
+                    bar: StepProgress) -> list[dict[str, np.ndarray]]:
+    """The episodes spread over ``workers`` spawned processes, one task each, returned in order."""
+    pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                               initializer=_init_worker, initargs=(path, policy))
+    parts: dict[int, dict[str, np.ndarray]] = {}
+    try:
+        futures = {pool.submit(_worker_episode, seed, ep): ep for ep in range(episodes)}
+        for done, future in enumerate(as_completed(futures), 1):
+            parts[futures[future]] = future.result()
+            bar.update(done)
+    except BrokenProcessPool as exc:
+        raise RuntimeError("a rollout worker process died (its error is printed above; a script calling "
+                           "collect with workers > 1 needs an `if __name__ == '__main__':` guard)") from exc
+    finally:
+        pool.shutdown(wait=True, cancel_futures=True)
+    return [parts[ep] for ep in range(episodes)]
 
 
 def collect(checkpoint: str | os.PathLike, *, episodes: int = 5, policy: str | None = None, seed: int = 0,
-            use_cache: bool = True, show_progress: bool = True) -> Rollouts:
+            use_cache: bool = True, show_progress: bool = True, workers: int = 1) -> Rollouts:
     """Run episodes of the checkpoint's task and return every step with its latent.
+
+    Episode k is seeded by ``episode_seeds(seed, k)`` alone and torch runs on one thread
+    during the rollouts, so the result is bit-identical whatever ``workers`` is.
 
     Args:
         checkpoint: encoder.pt, or the run folder holding it.
@@ -203,19 +298,23 @@ def collect(checkpoint: str | os.PathLike, *, episodes: int = 5, policy: str | N
         policy: ``trained`` (the run folder's policy.pt, deterministic actions), ``random``
             (uniform actions), a policy.pt or run folder (its deterministic actions), or None
             (trained when policy.pt exists, else random).
-        seed: seed of the environment and of random actions.
+        seed: seed of the collection: episode k's environment and random actions are seeded by
+            ``episode_seeds(seed, k)``.
         use_cache: read and write ``<run>/analysis/cache/`` (keyed by checkpoint contents,
             policy, episodes and seed).
         show_progress: show a progress bar over episodes.
+        workers: processes rolling out episodes (at most ``episodes``); 1 rolls out in this
+            process, more start spawned workers that each load the encoder and the policy.
 
     Raises:
         CheckpointError: not a readable cody checkpoint.
         UsageError: a state-sac checkpoint, a bad policy choice, a policy of another task or
-            observation shape, or episodes < 1.
+            observation shape, episodes < 1, or workers < 1.
     """
     path = encoder_file(checkpoint)
     if episodes < 1:
         raise UsageError(f"episodes must be at least 1, got {episodes}")
+    check_workers(workers)
     enc = load_any_encoder(path)
     require_pixels(enc, path)
     require_renderable(enc, path)
@@ -223,14 +322,12 @@ def collect(checkpoint: str | os.PathLike, *, episodes: int = 5, policy: str | N
     cache = cache_path(path, policy, episodes, seed)
     if use_cache and cache.is_file():
         return Rollouts.from_npz(cache)
-    act = None
-    if policy is not None:
-        pol = load_policy(policy)
-        if pol.meta["task"] != enc.meta["task"] or tuple(pol.meta["obs_shape"]) != tuple(enc.meta["obs_shape"]):
-            raise UsageError(f"policy {policy} acts on {pol.meta['task']} {tuple(pol.meta['obs_shape'])}, "
-                             f"the encoder {path} sees {enc.meta['task']} {tuple(enc.meta['obs_shape'])}")
-        act = lambda obs: pol.act(obs, deterministic=True)  # noqa: E731
-    rollouts = _run_episodes(enc, act, episodes, seed, show_progress)
+    act = _load_actor(policy, enc, path)
+    workers = min(workers, episodes)
+    with StepProgress(episodes, description="rollouts (episodes)", enabled=show_progress, training=False) as bar:
+        parts = (_run_in_process(enc, act, episodes, seed, bar) if workers == 1 else
+                 _run_in_workers(path, policy, episodes, seed, workers, bar))
+    rollouts = Rollouts(**{f.name: np.concatenate([p[f.name] for p in parts]) for f in fields(Rollouts)})
     if use_cache:
         atomic_write_bytes(cache, rollouts.to_npz_bytes())
     return rollouts
@@ -247,9 +344,15 @@ def stacked_observations(rollouts: Rollouts, frame_stack: int = 3, rows: np.ndar
     return np.concatenate(parts, axis=1)
 
 
-def encode_rollouts(rollouts: Rollouts, enc: LoadedEncoder, chunk: int = 512) -> np.ndarray:
-    """Latents of every rollout step under another encoder (same observations, fair comparison)."""
+def encode_rollouts(rollouts: Rollouts, enc: LoadedEncoder) -> np.ndarray:
+    """Latents of every rollout step under another encoder (same observations, fair comparison).
+
+    Encoded as ``collect`` encodes its own, one episode per batch with torch on one thread: the
+    rollouts' own encoder gives back exactly ``rollouts.latents``, whatever torch's thread count.
+    """
     k = enc.meta["config"]["frame_stack"]  # an external encoder resizes the frames to its own size
-    out = [enc.encode(stacked_observations(rollouts, k, np.arange(i, min(i + chunk, len(rollouts)))))
-           for i in range(0, len(rollouts), chunk)]
+    starts = np.flatnonzero(rollouts.episodes[1:] != rollouts.episodes[:-1]) + 1
+    with _torch_threads(1):
+        out = [enc.encode(stacked_observations(rollouts, k, rows))
+               for rows in np.split(np.arange(len(rollouts)), starts) if len(rows)]
     return np.concatenate(out) if out else np.zeros((0, enc.meta["latent_dim"]), dtype=np.float32)

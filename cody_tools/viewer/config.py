@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..analysis.rollouts import check_policy
+from ..analysis.rollouts import check_policy, check_workers, default_workers
 from ..errors import UsageError
 from ..options import option
 from ..analysis.coloring import COLORINGS, check_coloring, state_help
@@ -30,6 +30,8 @@ class BrowseConfig:
     neighbours: int = option(8, "Latent-space neighbours shown for a selected step.")
     coloring: str = option("reward", f"Initial colouring: {', '.join(COLORINGS)}, or {state_help()}.",
                            flag="color-by|color")
+    workers: int = option(default_workers(), "Processes rolling out episodes (default: the cores available); "
+                          "the rollouts are the same for any number.")
     show_progress: bool = option(True, "Show a progress bar while rolling out.", cli=False)
 
     def validate(self) -> None:
@@ -44,6 +46,7 @@ class BrowseConfig:
         if self.episodes < 1:
             raise UsageError(f"episodes must be at least 1, got {self.episodes}")
         check_policy(self.policy)
+        check_workers(self.workers)
         if self.projection not in PROJECTIONS:
             raise UsageError(f"unknown projection '{self.projection}'; choose one of: {', '.join(PROJECTIONS)}")
         if self.neighbours < 1:

@@ -69,7 +69,7 @@ def build_state(cfg: BrowseConfig, loaded: list[tuple[Path, LoadedEncoder]] | No
     cfg.validate()
     loaded = loaded if loaded is not None else load_checkpoints(cfg.checkpoints)
     shared = collect_shared([path for path, _ in loaded], cfg.policy, episodes=cfg.episodes, seed=cfg.seed,
-                            show_progress=cfg.show_progress)
+                            show_progress=cfg.show_progress, workers=cfg.workers)
     if shared.warning and warn is not None:
         warn(shared.warning)
     rollouts = shared.rollouts
