@@ -4,19 +4,25 @@ from __future__ import annotations
 
 import typer
 
-from cody_tools.analysis.markov_run import MarkovConfig, format_table, run_markov
+from cody_tools.analysis.markov_run import MarkovConfig, format_paired, format_table, run_markov
 
 from .common import config_command
 
 
 @config_command(MarkovConfig)
 def markov_command(cfg: MarkovConfig) -> None:
-    """Prediction error, Markov gap, state probes and the own model's error, with 95% intervals."""
+    """Next-state error and history gains (one target for every encoder), self-prediction CMI,
+    state probes and the own model's error, with 95% intervals and paired differences."""
     result = run_markov(cfg)
     typer.echo(format_table(result.rows))
+    if result.paired:
+        typer.echo("\npaired differences (A - B, same held-out episodes, 95% paired bootstrap):\n")
+        typer.echo(format_paired(result.paired, result.rows))
     policies = sorted({r["policy"] for r in result.rows})
     typer.echo(f"\nrollouts: {cfg.episodes} episodes of {'; '.join(policies)}")
-    typer.echo(f"regressor: {cfg.model}; intervals: 95% bootstrap over the held-out episodes")
+    split_note = (f"; {cfg.splits} episode splits (value: their mean, sd: their spread, interval: every split's "
+                  "resamples pooled)" if cfg.splits > 1 else "; 1 episode split")
+    typer.echo(f"regressor: {cfg.model}; intervals: 95% bootstrap over the held-out episodes{split_note}")
     for line in result.warnings:
         typer.echo(f"warning: {line}", err=True)
     typer.echo(f"table: {result.json_path}")

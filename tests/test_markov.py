@@ -9,10 +9,12 @@ import pytest
 from typer.testing import CliRunner
 
 from cody_cli.main import app
-from cody_tools.analysis.markov import (RIDGE_ALPHAS, episodes_for, markov_gap, markov_gap_interval, mlp_grouped,
-                                        normalised_error, prediction_error, ridge_grouped, split_episodes,
+from cody_tools.analysis.markov import (ACTIONS_ONLY, ORACLE, MarkovData, episodes_for, markov_gap,
+                                        markov_gap_interval, measure, prediction_error, self_cmi, split_episodes,
                                         state_probe, transition_rows)
-from cody_tools.analysis.markov_run import error_bar, markov_png
+from cody_tools.analysis.markov_run import error_bar, format_paired, markov_png
+from cody_tools.analysis.regress import RIDGE_ALPHAS, mlp_grouped, ridge_grouped, ridge_path
+from cody_tools.analysis.resample import VARIANCE_FLOOR, Residuals, resample_weights
 from cody_tools.errors import UsageError
 
 
@@ -77,6 +79,14 @@ def test_split_is_by_episode_and_rows_stay_inside_episodes():
     assert len(rows) == 10 * (200 - 3)
 
 
+def _residuals(y, yhat, eps):
+    return Residuals.of(y, yhat, eps, np.unique(eps), np.zeros(y.shape[1]), np.ones(y.shape[1]))
+
+
+def normalised_error(y, yhat):
+    return _residuals(y, yhat, np.repeat(np.arange(5), len(y) // 5)).normalised(np.ones(5))
+
+
 def test_normalised_error_matches_plain_loops():
     rng = np.random.default_rng(5)
     y, yhat = rng.normal(size=(50, 3)) * [1, 2, 3], rng.normal(size=(50, 3))
@@ -91,6 +101,35 @@ def test_normalised_error_matches_plain_loops():
     assert normalised_error(np.ones((10, 2)), np.ones((10, 2))) == 0.0
 
 
+def test_episode_weights_equal_resampling_the_rows():
+    # a bootstrap resample of episodes as weights gives what the resampled rows give, computed plainly
+    rng = np.random.default_rng(11)
+    eps = np.repeat(np.arange(6), 20)
+    y, yhat = rng.normal(size=(120, 3)), rng.normal(size=(120, 3))
+    res = _residuals(y, yhat, eps)
+    w = resample_weights(6, seed=3, draws=4)
+    for weights in w:
+        idx = np.concatenate([np.flatnonzero(eps == e) for e in range(6) for _ in range(int(weights[e]))])
+        r = y[idx] - yhat[idx]
+        assert res.mse(weights) == pytest.approx(float((r ** 2).mean()))
+        assert res.normalised(weights) == pytest.approx(float(((r ** 2).mean(axis=0) / y[idx].var(axis=0)).mean()))
+        cov = r.T @ r / len(r)
+        assert res.logdet(weights) == pytest.approx(np.linalg.slogdet(cov)[1])
+    assert np.allclose(res.mse(w), [res.mse(x) for x in w])  # a stack of resamples at once
+    assert resample_weights(4, seed=0) is None                 # fewer than 5 episodes: no interval
+
+
+def test_ridge_path_is_sklearn_ridge():
+    from sklearn.linear_model import Ridge
+
+    rng = np.random.default_rng(2)
+    x, xt = rng.normal(size=(200, 6)), rng.normal(size=(30, 6))
+    y = x @ rng.normal(size=(6, 2)) + rng.normal(size=(200, 2)) + 3.0
+    path = ridge_path(x, y, xt, np.array([1e-6, 1.0, 100.0]))
+    for i, alpha in enumerate([1e-6, 1.0, 100.0]):
+        np.testing.assert_allclose(path[i], Ridge(alpha=alpha).fit(x, y).predict(xt), atol=1e-9)
+
+
 def test_intervals_need_five_held_out_episodes():
     states, actions, eps = point_mass(episodes=30, steps=100)
     iv = markov_gap_interval(states[:, :1], actions, eps)
@@ -102,6 +141,147 @@ def test_intervals_need_five_held_out_episodes():
     assert few.value == pytest.approx(markov_gap(STATES[:, :1], ACTIONS, EPISODES))
     assert episodes_for(5) == 14 and len(split_episodes(np.arange(14))[1]) == 5
     assert len(split_episodes(np.arange(13))[1]) == 4 and len(split_episodes(np.arange(30))[1]) == 10
+
+
+# the measures that compare encoders: the point mass's known answers (docs/metrics.md, Validation)
+PM_STATES, PM_ACTIONS, PM_EPISODES = point_mass(episodes=30, steps=100)
+PM_DATA = MarkovData(PM_ACTIONS, PM_EPISODES, PM_STATES, position_dims=1)
+
+
+def _noise(k: int, seed: int = 0) -> np.ndarray:
+    return np.random.default_rng(seed).normal(size=(len(PM_STATES), k))
+
+
+@pytest.fixture(scope="module")
+def point_mass_measures():
+    pos = PM_STATES[:, :1]
+    latents = {"full": PM_STATES, "full+10": np.c_[PM_STATES, _noise(10)], "pos": pos,
+               "pos+1": np.c_[pos, _noise(1)], "pos+10": np.c_[pos, _noise(10)],
+               "no velocity": np.c_[pos, pos ** 2, _noise(2, 1)],          # velocity dropped from a richer latent
+               "with velocity": np.c_[PM_STATES, pos ** 2, _noise(2, 1)],
+               "constant": np.ones((len(pos), 3))}
+    return measure(latents, PM_DATA, histories=(2,), seed=0)
+
+
+def test_full_state_is_markov_by_every_measure(point_mass_measures):
+    for name in ("full", "full+10"):
+        r = point_mass_measures.rows[name]
+        assert abs(r["history_gain_h2"].value) < 0.01 and abs(r["self_cmi_h2"].value) < 0.05, name
+        assert r["next_state_error"].value < 0.05
+    oracle = point_mass_measures.rows[ORACLE]  # the true state: the floor, gain near 0 by construction
+    assert abs(oracle["history_gain_h2"].value) < 0.01 and oracle["next_state_error"].value < 0.05
+
+
+def test_position_alone_is_non_markov_and_noise_dimensions_do_not_dilute_it(point_mass_measures):
+    rows = point_mass_measures.rows
+    gains = [rows[n]["history_gain_h2"].value for n in ("pos", "pos+1", "pos+10")]
+    cmis = [rows[n]["self_cmi_h2"].value for n in ("pos", "pos+1", "pos+10")]
+    ratios = [rows[n]["self_ratio_h2"].value for n in ("pos", "pos+1", "pos+10")]
+    assert min(gains) > 0.1 and min(cmis) > 1.0
+    # appended dimensions that nothing predicts leave the new measures where they were ...
+    assert max(gains) - min(gains) < 0.02 and max(cmis) - min(cmis) < 0.2
+    for name in ("pos", "pos+1", "pos+10"):
+        assert rows[name]["history_gain_h2"].low > 0.05 and rows[name]["self_cmi_h2"].low > 0.5, name
+    # ... while the old ratio falls from near 1 to near 0 with one of them: the dilution
+    assert ratios[0] > 0.9 and ratios[1] < 0.1 and ratios[2] < 0.1
+
+
+def test_velocity_dropped_from_a_richer_latent_shows_as_a_gain(point_mass_measures):
+    rows = point_mass_measures.rows
+    assert rows["no velocity"]["history_gain_h2"].value > 0.1 > abs(rows["with velocity"]["history_gain_h2"].value)
+    assert rows["no velocity"]["self_cmi_h2"].value > 0.5
+    diff = point_mass_measures.paired[("full", "no velocity")]["history_gain_h2"]   # full - no velocity
+    assert diff.high < 0 and diff.separated
+
+
+def test_a_constant_latent_is_reported_as_holding_nothing_not_as_markov(point_mass_measures):
+    from cody_tools.analysis.markov_run import _holds_nothing
+
+    r = point_mass_measures.rows["constant"]
+    assert r["self_cmi_h2"].value == 0 and r["self_error"].value == 0      # trivially "Markov" on itself
+    assert r["next_state_error"].value > 0.8                                # but it leaves the next state unexplained
+    assert abs(r["explained"].value) < 0.01 and r["explained"].low <= 0 <= r["explained"].high
+    # the same next-state error as no latent at all, and a gain that is the actions' own
+    assert r["next_state_error"].value == pytest.approx(point_mass_measures.rows[ACTIONS_ONLY]["next_state_error"].value)
+    assert point_mass_measures.rows["full"]["explained"].low > 0.5
+    lines = _holds_nothing(point_mass_measures, ["full", "constant"])
+    assert len(lines) == 1 and lines[0].startswith("constant: ") and "holds (almost) nothing" in lines[0]
+
+
+def test_self_cmi_matches_a_plain_recomputation(monkeypatch):
+    # ridge at one small penalty, fitted plainly with scikit-learn on the same split; per latent
+    # dimension the history prediction is kept where it beat the present-only one in 5-fold
+    # cross-validation over training episodes; residuals in units of the training standard
+    # deviation; then 1/2 log det ratio of their second moments
+    from sklearn.linear_model import Ridge
+
+    import cody_tools.analysis.regress as regress
+
+    z = np.c_[PM_STATES[:, :1], _noise(2, 4)]
+    rows = transition_rows(PM_EPISODES, 2)
+    train, _ = split_episodes(PM_EPISODES, 0)
+    ep = PM_EPISODES[rows]
+    tr = np.isin(ep, train)
+    fold = np.searchsorted(np.unique(ep[tr]), ep[tr]) % 5
+    y = z[rows + 1]
+    ys = (y - y[tr].mean(0)) / y[tr].std(0)
+
+    def fit(h):
+        x = np.concatenate([np.c_[z[rows - k], PM_ACTIONS[rows - k]] for k in range(h + 1)], axis=1)
+        cv = np.zeros(y.shape[1])
+        for k in range(5):
+            f, v = np.flatnonzero(tr)[fold != k], np.flatnonzero(tr)[fold == k]
+            m, sd = x[f].mean(0), x[f].std(0)
+            cv += ((Ridge(alpha=1e-3).fit((x[f] - m) / sd, ys[f]).predict((x[v] - m) / sd) - ys[v]) ** 2).sum(0)
+        m, sd = x[tr].mean(0), x[tr].std(0)
+        return ys[~tr] - Ridge(alpha=1e-3).fit((x[tr] - m) / sd, ys[tr]).predict((x[~tr] - m) / sd), cv
+
+    (now, cv_now), (hist, cv_hist) = fit(0), fit(2)
+    hist = np.where(cv_hist < cv_now, hist, now)
+
+    def logdet(r):
+        return np.log(np.maximum(np.linalg.eigvalsh(r.T @ r / len(r)), VARIANCE_FLOOR)).sum()
+
+    monkeypatch.setattr(regress, "RIDGE_ALPHAS", (1e-3,))
+    got = self_cmi(z, PM_ACTIONS, PM_EPISODES, history=2)
+    assert got == pytest.approx(0.5 * (logdet(now) - logdet(hist)), rel=1e-6)
+    assert got > 1.0
+
+
+def test_paired_differences_use_the_same_resamples():
+    # the same latent twice: every paired difference is exactly 0 with a zero-width interval,
+    # while each one's own interval is wide; a worse latent is "separate"
+    z = np.c_[PM_STATES[:, :1], _noise(1, 2)]
+    m = measure({"a": z, "b": z.copy(), "c": np.c_[PM_STATES, _noise(1, 2)]}, PM_DATA, histories=(2,), seed=0)
+    same = m.paired[("a", "b")]["history_gain_h2"]
+    assert same.value == 0 and same.low == 0 and same.high == 0 and not same.separated
+    assert m.rows["a"]["history_gain_h2"].high - m.rows["a"]["history_gain_h2"].low > 0.01
+    assert m.paired[("a", "c")]["history_gain_h2"].separated and m.paired[("a", "c")]["history_gain_h2"].low > 0
+    text = format_paired([{"a": "a", "b": n, "heldout_episodes": 10,
+                           "metrics": {k: v.as_dict() for k, v in m.paired[("a", n)].items()}} for n in ("b", "c")],
+                         [{"histories": [2]}])
+    assert "not separated" in text.splitlines()[2] and " separate" in text.splitlines()[3]
+
+
+def test_splits_average_over_seeded_splits():
+    z = np.c_[PM_STATES[:, :1], _noise(1, 3)]
+    one = [measure({"z": z}, PM_DATA, histories=(2,), seed=s, references=False).rows["z"]["history_gain_h2"]
+           for s in (5, 6, 7)]
+    three = measure({"z": z}, PM_DATA, histories=(2,), seed=5, splits=3, references=False).rows["z"]["history_gain_h2"]
+    assert three.splits == 3 and three.value == pytest.approx(np.mean([i.value for i in one]))
+    assert three.split_sd == pytest.approx(np.std([i.value for i in one], ddof=1))
+    # the interval pools the three splits' resamples: it lies between theirs
+    assert min(i.low for i in one) - 1e-9 <= three.low <= max(i.low for i in one) + 1e-9
+    assert min(i.high for i in one) - 1e-9 <= three.high <= max(i.high for i in one) + 1e-9
+
+
+def test_bad_histories_and_splits_are_refused():
+    with pytest.raises(UsageError, match=r"--history 200: longer than the shortest episode allows \(100 steps\)"):
+        measure({"z": PM_STATES}, PM_DATA, histories=(1, 200))
+    with pytest.raises(UsageError, match="--splits 0"):
+        measure({"z": PM_STATES}, PM_DATA, splits=0)
+    with pytest.raises(UsageError, match="at least 1"):
+        measure({"z": PM_STATES}, PM_DATA, histories=(0,))
 
 
 def test_ridge_penalty_is_chosen_by_episode_so_duplicate_frames_do_not_leak():
@@ -119,7 +299,8 @@ def test_ridge_penalty_is_chosen_by_episode_so_duplicate_frames_do_not_leak():
         return make_pipeline(StandardScaler(), RidgeCV(alphas=RIDGE_ALPHAS)).fit(xx, yy)[-1].alpha_
 
     assert by_frame(x, y) == max(RIDGE_ALPHAS) > by_frame(x2, y2)  # the leak, as 0.2's ridge had it
-    assert ridge_grouped(x, y, groups).alpha == ridge_grouped(x2, y2, g2).alpha == max(RIDGE_ALPHAS)
+    assert np.all(ridge_grouped(x, y, groups).alpha == max(RIDGE_ALPHAS))
+    assert np.all(ridge_grouped(x2, y2, g2).alpha == max(RIDGE_ALPHAS))
     # and the grouped choice predicts new episodes no worse than the mean, the leaky one worse
     xt, yt = rng.normal(size=(600, 60)), rng.normal(size=(600, 3))
     leaky = make_pipeline(StandardScaler(), RidgeCV(alphas=RIDGE_ALPHAS)).fit(x2, y2)
@@ -144,13 +325,15 @@ def test_mlp_early_stops_on_whole_training_episodes(monkeypatch):
 
 
 def test_error_bars_are_clipped_where_the_estimate_lies_outside_its_interval(tmp_path):
-    skewed = {"value": 1.0, "low": 1.2, "high": 1.5, "median": 1.3, "episodes": 10}
+    skewed = {"value": 1.0, "low": 1.2, "high": 1.5, "median": 1.3, "episodes": 10, "splits": 1, "split_sd": None}
     assert error_bar(skewed) == (0.0, pytest.approx(0.5))
     assert error_bar({"value": 0.2, "low": None, "high": None, "median": None, "episodes": 3}) == (0.0, 0.0)
-    metrics = {k: dict(skewed) for k in ("prediction_error", "markov_gap", "r2_qpos", "r2_qvel", "own_model_error")}
-    row = {"checkpoint": "a/encoder.pt", "method": "cody", "metrics": metrics, "model": "ridge",
-           "heldout_episodes": 10}
-    assert markov_png([row], tmp_path / "m.png").is_file()  # negative lengths would raise in matplotlib
+    keys = ["next_state_error", "explained", "history_gain_h2", "self_cmi_h2", "self_ratio_h2", "r2_qpos",
+            "r2_qvel", "own_model_error"]
+    row = {"name": "a", "checkpoint": "a/encoder.pt", "method": "cody", "metrics": {k: dict(skewed) for k in keys},
+           "model": "ridge", "heldout_episodes": 10, "histories": [2], "splits": 1}
+    ref = {**row, "name": ORACLE, "method": "reference", "metrics": {"next_state_error": dict(skewed)}}
+    assert markov_png([row, ref], tmp_path / "m.png").is_file()  # negative lengths would raise in matplotlib
 
 
 def test_bad_inputs():
@@ -177,8 +360,10 @@ def test_cli_markov_compares_checkpoints_on_shared_observations(smoke_run, tmp_p
     assert "prediction error" in result.output and "ridge" in result.output
     # two checkpoints compared: random actions, so that neither encoder drives the rollouts
     assert "rollouts: 15 episodes of random actions" in result.output and "warning" not in result.output
-    rows = json.loads((out / "markov.json").read_text())
+    doc = json.loads((out / "markov.json").read_text())
+    rows = [r for r in doc["rows"] if r["method"] != "reference"]
     assert len(rows) == 2 and (out / "markov.png").is_file()
+    assert [r["name"] for r in doc["rows"][2:]] == [ORACLE, ACTIONS_ONLY]  # the references, on the same rows
     assert rows[0]["policy"] == "random actions" and rows[0]["heldout_episodes"] == 5
     # the same encoder on the same observations: the same figures (its latents come once from the
     # rollout, once re-encoded in other batches, so they agree to float rounding, not bit for bit)
@@ -188,9 +373,13 @@ def test_cli_markov_compares_checkpoints_on_shared_observations(smoke_run, tmp_p
         for field, value in (fig or {}).items():
             assert other[field] == pytest.approx(value, rel=1e-3, abs=1e-4), (key, field)
     m = rows[0]["metrics"]
-    for key in ["prediction_error", "markov_gap", "r2_qpos", "r2_qvel", "own_model_error"]:
+    for key in ["next_state_error", "explained", "history_gain_h1", "history_gain_h4", "self_error", "self_cmi_h4",
+                "self_ratio_h4", "r2_qpos", "r2_qvel", "own_model_error"]:
         assert m[key] is not None and m[key]["low"] < m[key]["high"] and m[key]["episodes"] == 5, key
     assert "| 5 |" in result.output  # the held-out count beside the intervals
+    # the paired table: the same encoder twice differs by float rounding only, never "separate"
+    assert "paired differences" in result.output and len(doc["paired"]) == 1
+    assert "not separated" in result.output
 
 
 def test_cli_markov_says_when_it_cannot_give_intervals_or_a_fair_policy(smoke_run, tmp_path):
@@ -201,8 +390,8 @@ def test_cli_markov_says_when_it_cannot_give_intervals_or_a_fair_policy(smoke_ru
     result = runner.invoke(app, ["markov", str(smoke_run), "--episodes", "4", "--out", str(tmp_path / "a")])
     assert result.exit_code == 0, result.output
     assert "only 1 held-out episode of 4: no intervals" in result.output and "--episodes 14" in result.output
-    row = json.loads((tmp_path / "a" / "markov.json").read_text())[0]
-    assert row["metrics"]["markov_gap"]["low"] is None and row["heldout_episodes"] == 1
+    row = json.loads((tmp_path / "a" / "markov.json").read_text())["rows"][0]
+    assert row["metrics"]["history_gain_h4"]["low"] is None and row["heldout_episodes"] == 1
     assert row["policy"] == f"policy {smoke_run / 'policy.pt'} (deterministic)"  # alone: its own policy
     assert "[" not in result.output.split("\n")[2]  # estimates only in the table row
     # the first checkpoint's policy, asked for by name, drives the rollouts of both: said plainly
@@ -213,7 +402,7 @@ def test_cli_markov_says_when_it_cannot_give_intervals_or_a_fair_policy(smoke_ru
     result = runner.invoke(app, ["markov", str(other), "--episodes", "4", "--policy", str(smoke_run),
                                  "--out", str(tmp_path / "c")])
     assert result.exit_code == 0 and "compared encoder" not in result.output
-    assert json.loads((tmp_path / "c" / "markov.json").read_text())[0]["policy"].startswith(f"policy {smoke_run}")
+    assert json.loads((tmp_path / "c" / "markov.json").read_text())["rows"][0]["policy"].startswith(f"policy {smoke_run}")
 
 
 def test_cli_markov_errors(smoke_run, state_run):
@@ -225,6 +414,12 @@ def test_cli_markov_errors(smoke_run, state_run):
     assert r.exit_code == 2 and "episodes must be at least 3" in r.output
     r = runner.invoke(app, ["markov", str(smoke_run / "encoder.pt"), "--policy", "nowhere"])
     assert r.exit_code == 2 and "--policy nowhere" in r.output
+    for args, message in ((["--splits", "0"], "--splits 0"), (["--history", "1,x"], "'x' is not a whole number"),
+                          (["--history", "0"], "--history 0"), (["--workers", "0"], "workers must be at least 1"),
+                          (["--episodes", "3", "--history", "200"], "--history 200: longer than the shortest")):
+        r = runner.invoke(app, ["markov", str(smoke_run / "encoder.pt"), *args])
+        assert r.exit_code == 2 and message in r.output and "Traceback" not in r.output, (args, r.output)
+        assert len([line for line in r.output.splitlines() if line.startswith("error:")]) == 1
 
 
 def test_hinge_angles_are_probed_as_cos_and_sin():
@@ -243,3 +438,6 @@ def test_hinge_angles_are_probed_as_cos_and_sin():
     assert state_probe(z, {"qpos": qpos[:, 1:]}, eps)["qpos"] < 0.5
     walker = np.zeros((5, 9))
     assert probe_positions(walker, "walker-walk").shape == (5, 2 + 7 * 2)  # rootz, rootx slide; 7 hinges
+    # positions that do not match the domain's joints: refused, never probed on raw wrapping angles
+    with pytest.raises(UsageError, match="state features are unknown"):
+        probe_positions(np.zeros((5, 4)), "cartpole-swingup")

@@ -1,47 +1,32 @@
-"""How Markov a latent space is, and how well it predicts its own future.
+"""How Markov a latent space is, measured so that encoders can be compared fairly.
 
-All metrics are computed on held-out episodes: the split is by episode, never by frame
-(neighbouring frames are near-duplicates). Regressors are fitted on the other episodes.
+Every figure is computed on held-out episodes: the split is by episode, never by frame
+(neighbouring frames are near-duplicates); the regressors are fitted on the other episodes.
+Two families (docs/metrics.md has one formula for each):
+
+- state-anchored: every encoder predicts the same target, the next physics state and the
+  reward, from (z_t, a_t) and from a history of them. The error says how much of the next state
+  the latent leaves out, the history gain how much the past adds to it (non-Markov).
+- self-prediction: each encoder predicts its own next latent. The Gaussian conditional mutual
+  information of z_{t+1} and the past given (z_t, a_t) adds up over dimensions, so appended
+  dimensions that nothing predicts cannot dilute it, unlike the ratio of errors.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-from typing import Callable
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..errors import UsageError
+from .regress import MODELS, check_model, fit_predict_cv
+from .resample import (BOOTSTRAP, MIN_INTERVAL_EPISODES, Interval, Residuals, Split, Statistic, difference,
+                       pooled, resample_weights)
 
-MODELS = ("ridge", "mlp")
 TEST_FRACTION = 1 / 3
-MIN_INTERVAL_EPISODES = 5   # fewer held-out episodes: no interval, the estimate alone
-BOOTSTRAP = 1000
+HISTORIES = (1, 2, 4)
+ORACLE, ACTIONS_ONLY = "true state s_t (oracle)", "actions only (no latent)"
 _EPS = 1e-12
-RIDGE_ALPHAS = tuple(10.0 ** k for k in range(-6, 4))
-CV_FOLDS = 5                # grouped folds (by episode) that choose the ridge penalty
-MLP_EPOCHS, MLP_PATIENCE = 200, 10
-MLP_VALIDATION = 0.2        # share of the training episodes that early-stops the MLP
-
-
-@dataclass
-class Interval:
-    """A figure, its 95% bootstrap interval over held-out episodes, and how many there were.
-
-    ``low``, ``high`` and ``median`` (of the bootstrap) are None with fewer than
-    ``MIN_INTERVAL_EPISODES`` held-out episodes: resampling 2 or 3 episodes gives back their own
-    values, not an interval. A percentile interval need not contain ``value``.
-    """
-
-    value: float
-    low: float | None
-    high: float | None
-    episodes: int = 0
-    median: float | None = None
-
-    def as_dict(self) -> dict[str, float | int | None]:
-        return {"value": self.value, "low": self.low, "high": self.high, "median": self.median,
-                "episodes": self.episodes}
 
 
 def episodes_for(heldout: int, test_fraction: float = TEST_FRACTION) -> int:
@@ -86,214 +71,276 @@ def design(z: np.ndarray, a: np.ndarray, rows: np.ndarray, history: int) -> np.n
     return np.concatenate(parts, axis=1)
 
 
-# regressors
-def make_regressor(model: str, seed: int) -> Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
-    """``fit_predict(X_train, Y_train, groups, X_test) -> Y_hat`` for ``ridge`` or ``mlp``.
+def check_histories(histories: tuple[int, ...] | list[int], episode_ids: np.ndarray) -> tuple[int, ...]:
+    """Sorted distinct histories, each at least 1 and short enough to leave transitions in the
+    shortest episode; UsageError naming the bad value otherwise."""
+    hs = tuple(sorted(set(int(h) for h in histories)))
+    if not hs:
+        raise UsageError("give at least one history length (e.g. --history 1,2,4)")
+    if hs[0] < 1:
+        raise UsageError(f"--history {hs[0]}: a history must be at least 1 step")
+    shortest = int(np.bincount(np.unique(np.asarray(episode_ids), return_inverse=True)[1]).min())
+    if hs[-1] > shortest - 2:
+        raise UsageError(f"--history {hs[-1]}: longer than the shortest episode allows ({shortest} steps); "
+                         f"allowed: 1 to {max(1, shortest - 2)}")
+    return hs
 
-    Inputs and targets are standardised on the training rows. Whatever is tuned is tuned by
-    episode (``groups``: the episode of each training row), never by frame, since neighbouring
-    frames are near-duplicates: ridge picks its penalty by grouped K-fold cross-validation over
-    the training episodes; the MLP early-stops on whole training episodes held out from its fit.
+
+@dataclass
+class MarkovData:
+    """What every encoder is measured on: one set of rollouts, rows in time order within episodes.
+
+    Args:
+        actions: (N, k) a_t.
+        episodes: (N,) episode of each row.
+        state: (N, m) the physics state s_t as the pixels show it (positions first, then
+            velocities), or None (then no state-anchored figures and no probes).
+        reward: (N,) the reward that followed a_t (part of the next-state target), or None.
+        position_dims: how many leading columns of ``state`` are positions.
     """
-    if model not in MODELS:
-        raise UsageError(f"unknown model '{model}'; choose one of: {', '.join(MODELS)}")
 
-    def fit_predict(xtr: np.ndarray, ytr: np.ndarray, groups: np.ndarray, xte: np.ndarray) -> np.ndarray:
-        ymean, ystd = ytr.mean(axis=0), ytr.std(axis=0)
-        ystd = np.where(ystd > _EPS, ystd, 1.0)
-        fit = ridge_grouped if model == "ridge" else mlp_grouped
-        predict = fit(xtr, (ytr - ymean) / ystd, np.asarray(groups), seed)
-        return predict(xte) * ystd + ymean
+    actions: np.ndarray
+    episodes: np.ndarray
+    state: np.ndarray | None = None
+    reward: np.ndarray | None = None
+    position_dims: int = 0
 
-    return fit_predict
-
-
-def ridge_grouped(x: np.ndarray, y: np.ndarray, groups: np.ndarray, seed: int = 0):
-    """Ridge on standardised inputs, its penalty chosen from ``RIDGE_ALPHAS`` by grouped K-fold
-    (mean squared error over held-out groups). Returns ``predict``; ``predict.alpha`` is the penalty."""
-    from sklearn.linear_model import Ridge
-    from sklearn.model_selection import GridSearchCV, GroupKFold
-    from sklearn.pipeline import make_pipeline
-    from sklearn.preprocessing import StandardScaler
-
-    folds = min(CV_FOLDS, len(np.unique(groups)))
-    if folds < 2:
-        raise UsageError("need at least 2 training episodes to choose the penalty by episode")
-    search = GridSearchCV(make_pipeline(StandardScaler(), Ridge()), {"ridge__alpha": list(RIDGE_ALPHAS)},
-                          cv=GroupKFold(n_splits=folds), scoring="neg_mean_squared_error")
-    search.fit(x, y, groups=groups)
-
-    def predict(xte: np.ndarray) -> np.ndarray:
-        return np.asarray(search.predict(xte)).reshape(len(xte), -1)
-
-    predict.alpha = search.best_params_["ridge__alpha"]
-    return predict
+    def next_state_target(self) -> np.ndarray:
+        """Row t's target: [s_{t+1}, r_t] (rows at an episode's end are never used)."""
+        nxt = np.roll(self.state, -1, axis=0)
+        parts = [nxt] + ([] if self.reward is None else [np.asarray(self.reward, dtype=np.float64)[:, None]])
+        return np.concatenate(parts, axis=1)
 
 
-def mlp_grouped(x: np.ndarray, y: np.ndarray, groups: np.ndarray, seed: int = 0):
-    """A (128, 128) MLP trained epoch by epoch, stopped where its error on held-out training
-    episodes (``MLP_VALIDATION`` of them, at least one) stopped falling; the best epoch's weights."""
-    from sklearn.neural_network import MLPRegressor
-    from sklearn.preprocessing import StandardScaler
-
-    eps = np.unique(groups)
-    if len(eps) < 2:
-        raise UsageError("need at least 2 training episodes to early-stop on whole episodes")
-    rng = np.random.default_rng(seed + 1)
-    val = np.isin(groups, rng.choice(eps, max(1, int(round(MLP_VALIDATION * len(eps)))), replace=False))
-    scale = StandardScaler().fit(x[~val])
-    xt, xv, yt, yv = scale.transform(x[~val]), scale.transform(x[val]), y[~val], y[val]
-    net = MLPRegressor(hidden_layer_sizes=(128, 128), random_state=seed)
-    best, best_weights, waited = np.inf, None, 0
-    for _ in range(MLP_EPOCHS):
-        net.partial_fit(xt, yt[:, 0] if yt.shape[1] == 1 else yt)
-        loss = float(((net.predict(xv).reshape(len(xv), -1) - yv) ** 2).mean())
-        if loss < best:
-            best, waited = loss, 0
-            best_weights = ([w.copy() for w in net.coefs_], [b.copy() for b in net.intercepts_])
-        else:
-            waited += 1
-            if waited >= MLP_PATIENCE:
-                break
-    net.coefs_, net.intercepts_ = best_weights
-
-    def predict(xte: np.ndarray) -> np.ndarray:
-        return np.asarray(net.predict(scale.transform(xte))).reshape(len(xte), -1)
-
-    return predict
+def _aligned(z: np.ndarray, data: MarkovData) -> np.ndarray:
+    z = np.asarray(z, dtype=np.float64).reshape(len(z), -1)
+    if len(z) != len(data.episodes) or len(data.actions) != len(data.episodes):
+        raise ValueError(f"z (N, d), a (N, k) and episode_ids (N,) must align; got {z.shape}, "
+                         f"{np.shape(data.actions)}, {np.shape(data.episodes)}")
+    return z
 
 
-# errors and their bootstrap
-def _varying_dims(y: np.ndarray) -> np.ndarray:
+def _varying(y: np.ndarray) -> np.ndarray:
     return y.var(axis=0) > _EPS * max(1.0, float(np.abs(y).max(initial=0.0)) ** 2)
-
-
-def normalised_error(y: np.ndarray, yhat: np.ndarray) -> float:
-    """Mean over dimensions of MSE / variance of y; constant dimensions are left out (0 if all are)."""
-    keep = _varying_dims(y)
-    if not keep.any():
-        return 0.0
-    mse = ((y - yhat) ** 2).mean(axis=0)
-    return float((mse[keep] / y.var(axis=0)[keep]).mean())
-
-
-def _bootstrap(rows_ep: np.ndarray, stat: Callable[[np.ndarray], float], value: float, seed: int) -> Interval:
-    """``value`` with the 95% percentile interval and median of ``stat(rows)`` over resampled
-    held-out episodes; no interval with fewer than ``MIN_INTERVAL_EPISODES`` of them."""
-    eps = np.unique(rows_ep)
-    if len(eps) < MIN_INTERVAL_EPISODES:
-        return Interval(value, None, None, len(eps))
-    groups = [np.flatnonzero(rows_ep == e) for e in eps]
-    rng = np.random.default_rng(seed + 7919)
-    values = []
-    for _ in range(BOOTSTRAP):
-        pick = rng.integers(0, len(groups), len(groups))
-        values.append(stat(np.concatenate([groups[i] for i in pick])))
-    lo, med, hi = np.percentile(values, [2.5, 50, 97.5])
-    return Interval(value, float(lo), float(hi), len(eps), float(med))
 
 
 @dataclass
 class _Fit:
-    y: np.ndarray        # held-out targets
-    yhat: np.ndarray     # held-out predictions
-    rows_ep: np.ndarray  # episode of each held-out row
+    """One regressor's held-out predictions and its per-target error on held-out training episodes."""
+
+    yhat: np.ndarray
+    validation: np.ndarray
 
 
-def _fit_heldout(x: np.ndarray, y: np.ndarray, rows_ep: np.ndarray, train_eps: np.ndarray,
-                 model: str, seed: int) -> _Fit:
-    tr = np.isin(rows_ep, train_eps)
-    yhat = make_regressor(model, seed)(x[tr], y[tr], rows_ep[tr], x[~tr])
-    return _Fit(y[~tr], yhat, rows_ep[~tr])
+@dataclass
+class _Fitter:
+    """Fits regressors on one split's training episodes and keeps held-out residuals."""
+
+    data: MarkovData
+    train_eps: np.ndarray
+    test_eps: np.ndarray
+    model: str
+    seed: int
+
+    def _train(self, rows: np.ndarray) -> np.ndarray:
+        return np.isin(self.data.episodes[rows], self.train_eps)
+
+    def fit(self, x: np.ndarray, y: np.ndarray, rows: np.ndarray) -> _Fit:
+        tr = self._train(rows)
+        yhat, validation = fit_predict_cv(self.model, self.seed, x[tr], y[tr], self.data.episodes[rows][tr], x[~tr])
+        return _Fit(yhat, validation)
+
+    def residuals(self, y: np.ndarray, yhat: np.ndarray, rows: np.ndarray) -> Residuals:
+        """Residuals of held-out predictions ``yhat`` (made for the test rows of ``rows``)."""
+        tr = self._train(rows)
+        mean, std = y[tr].mean(axis=0), y[tr].std(axis=0)
+        ep = self.data.episodes[rows][~tr]
+        return Residuals.of(y[~tr], yhat, ep, self.test_eps, mean, np.where(std > _EPS, std, 1.0))
+
+    def history_pair(self, z: np.ndarray, y: np.ndarray, rows: np.ndarray,
+                     hs: tuple[int, ...]) -> tuple[Residuals, dict[int, Residuals]]:
+        """Residuals of the present-only regressor and of each history regressor.
+
+        The history regressor of a target is the one fitted on (z_t, a_t, ..., z_{t-h}, a_{t-h})
+        where that beat the present-only one on held-out training episodes, and the present-only
+        one elsewhere (nested: where the past does not help, adding it cannot hurt the test
+        error either, so dimensions nothing predicts add exactly 0 to every gain).
+        """
+        a = self.data.actions
+        now = self.fit(design(z, a, rows, 0), y, rows)
+        hist = {}
+        for h in hs:
+            full = self.fit(design(z, a, rows, h), y, rows)
+            use = full.validation < now.validation
+            hist[h] = self.residuals(y, np.where(use[None, :], full.yhat, now.yhat), rows)
+        return self.residuals(y, now.yhat, rows), hist
 
 
-def _check(z: np.ndarray, a: np.ndarray, episode_ids: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    z, a, ep = np.asarray(z, dtype=np.float64), np.asarray(a, dtype=np.float64), np.asarray(episode_ids)
-    if a.ndim == 1:
-        a = a[:, None]
-    if z.ndim != 2 or len(z) != len(a) or len(z) != len(ep):
-        raise ValueError(f"z (N, d), a (N, k) and episode_ids (N,) must align; got {z.shape}, {a.shape}, {ep.shape}")
-    return z, a, ep
+def _state_statistics(fit: _Fitter, z: np.ndarray, rows: np.ndarray, hs: tuple[int, ...]) -> dict[str, Statistic]:
+    """Next-state error and history gains of inputs z (a latent, the oracle's s_t or nothing)."""
+    now, hist = fit.history_pair(z, fit.data.next_state_target()[rows], rows, hs)
+    out: dict[str, Statistic] = {"next_state_error": now.mse}
+    for h in hs:
+        out[f"history_gain_h{h}"] = lambda w, n=now, p=hist[h]: n.mse(w) - p.mse(w)
+    return out
 
 
-def _prediction(z, a, ep, history: int, rows: np.ndarray, model: str, seed: int) -> _Fit:
-    train_eps, _ = split_episodes(ep, seed)
-    return _fit_heldout(design(z, a, rows, history), z[rows + 1], ep[rows], train_eps, model, seed)
+def _ratio(hist, now):
+    """1 - hist / now, 0 where now is 0 (works on floats and arrays)."""
+    out = np.where(np.asarray(now) < 1e-9, 0.0, 1.0 - np.asarray(hist) / np.maximum(now, 1e-9))
+    return float(out) if np.ndim(out) == 0 else out
 
 
-def prediction_error(z: np.ndarray, a: np.ndarray, episode_ids: np.ndarray, *, model: str = "ridge",
-                     seed: int = 0) -> float:
-    """Held-out error of f(z_t, a_t) -> z_{t+1}, as MSE / Var(z_{t+1}) averaged over dimensions.
+def _self_statistics(fit: _Fitter, z: np.ndarray, rows: np.ndarray, hs: tuple[int, ...]) -> dict[str, Statistic]:
+    """Own-latent prediction error, error ratio and conditional mutual information.
+
+    The CMI is 1/2 log det(Sigma_now) - 1/2 log det(Sigma_hist) of the held-out residuals'
+    second moments (units of each dimension's training variance, eigenvalues floored at
+    ``VARIANCE_FLOOR``): invariant to invertible linear maps of the latent, so a dimension
+    copied twice counts once, and 0 for dimensions where the past does not help (the nested
+    history regressor keeps the present-only prediction there).
+    """
+    keep = _varying(z[np.isin(fit.data.episodes, fit.train_eps)])
+    now, hist = fit.history_pair(z, z[rows + 1][:, keep], rows, hs)
+    out: dict[str, Statistic] = {"self_error": now.normalised}
+    for h in hs:
+        out[f"self_cmi_h{h}"] = lambda w, n=now, p=hist[h]: 0.5 * (n.logdet(w) - p.logdet(w))
+        out[f"self_ratio_h{h}"] = lambda w, n=now, p=hist[h]: _ratio(p.normalised(w), n.normalised(w))
+    return out
+
+
+def _probe_statistics(fit: _Fitter, z: np.ndarray) -> dict[str, Statistic]:
+    """Held-out R^2 of a ridge probe z_t -> s_t: positions, velocities and both."""
+    rows = np.arange(len(z))
+    probe = _Fitter(fit.data, fit.train_eps, fit.test_eps, "ridge", fit.seed)
+    res = probe.residuals(fit.data.state, probe.fit(z, fit.data.state, rows).yhat, rows)
+    p = fit.data.position_dims
+    return {"r2_qpos": lambda w: 1.0 - res.normalised(w, slice(0, p)),
+            "r2_qvel": lambda w: 1.0 - res.normalised(w, slice(p, None)),
+            "r2_both": lambda w: 1.0 - res.normalised(w)}
+
+
+def _own_statistics(fit: _Fitter, z: np.ndarray, zhat_next: np.ndarray, rows: np.ndarray) -> dict[str, Statistic]:
+    """Normalised error of a checkpoint's own transition model g(z_t, psi(a_t)) on held-out rows."""
+    test = ~fit._train(rows)
+    res = fit.residuals(z[rows + 1], np.asarray(zhat_next, dtype=np.float64)[rows][test], rows)
+    return {"own_model_error": res.normalised}
+
+
+@dataclass
+class Measures:
+    """Every figure of every encoder, and each one's paired difference to the first encoder.
+
+    ``rows[name][figure]`` is an Interval; ``paired[(a, b)][figure]`` is the Interval of a - b on
+    the same held-out episodes (a: the first encoder, or every earlier one with ``all_pairs``). References (the
+    oracle and actions only) have the state-anchored figures only; ``explained`` (an encoder's
+    next-state error below that of actions only) is 0 for a latent that holds nothing.
+    """
+
+    rows: dict[str, dict[str, Interval]] = field(default_factory=dict)
+    paired: dict[tuple[str, str], dict[str, Interval]] = field(default_factory=dict)
+    heldout_episodes: int = 0
+    histories: tuple[int, ...] = HISTORIES
+    splits: int = 1
+
+
+def measure(latents: dict[str, np.ndarray], data: MarkovData, *, own: dict[str, np.ndarray] | None = None,
+            histories: tuple[int, ...] | list[int] = HISTORIES, model: str = "ridge", seed: int = 0,
+            splits: int = 1, references: bool = True, all_pairs: bool = False) -> Measures:
+    """Measure every latent on the same rows, splits and bootstrap resamples.
+
+    Args:
+        latents: name -> (N, d) latent of every row, in the order the tables list them; the
+            first is what the paired differences are taken against.
+        data: actions, episodes, state and reward of the rows (see MarkovData).
+        own: name -> (N, d) a checkpoint's own prediction g(z_t, psi(a_t)) of z_{t+1}.
+        histories: past steps of the history regressors (each gives a gain and a CMI).
+        model: ``ridge`` or ``mlp`` (the state probes are always ridge).
+        seed: seed of the first split, the bootstrap and the MLP; split i uses seed + i.
+        splits: how many episode splits to repeat the measurement on.
+        references: add the oracle (s_t as input) and actions-only rows when ``data.state`` is set.
+        all_pairs: paired differences for every pair of latents, not only first - each other.
+
+    Raises:
+        UsageError: a bad model, history or split count, or fewer than 3 episodes.
+    """
+    check_model(model)
+    if splits < 1:
+        raise UsageError(f"--splits {splits}: need at least 1 episode split")
+    ep = np.asarray(data.episodes)
+    hs = check_histories(histories, ep)
+    zs = {name: _aligned(z, data) for name, z in latents.items()}
+    anchored = data.state is not None
+    if anchored and references:
+        zs = {**zs, ORACLE: np.asarray(data.state, dtype=np.float64), ACTIONS_ONLY: np.zeros((len(ep), 0))}
+    encoders = [n for n in zs if n not in (ORACLE, ACTIONS_ONLY)]
+    rows = transition_rows(ep, hs[-1])
+    per_split: dict[str, list[dict[str, Statistic]]] = {n: [] for n in zs}
+    split_list: list[Split] = []
+    for i in range(splits):
+        train_eps, test_eps = split_episodes(ep, seed + i)
+        split_list.append(Split(test_eps, resample_weights(len(test_eps), seed + i)))
+        fit = _Fitter(data, train_eps, test_eps, model, seed + i)
+        for name, z in zs.items():
+            stats = _state_statistics(fit, z, rows, hs) if anchored else {}
+            if name in encoders:
+                stats.update(_self_statistics(fit, z, rows, hs))
+                if anchored:
+                    stats.update(_probe_statistics(fit, z))
+                if own and own.get(name) is not None:
+                    stats.update(_own_statistics(fit, z, own[name], rows))
+            per_split[name].append(stats)
+    if anchored and references:  # what the latent explains of the next state beyond the actions alone
+        for name in encoders:
+            for base, stats in zip(per_split[ACTIONS_ONLY], per_split[name]):
+                stats["explained"] = difference([base["next_state_error"]], [stats["next_state_error"]])[0]
+    out = Measures(heldout_episodes=len(split_list[0].heldout), histories=hs, splits=splits)
+    for name, stats in per_split.items():
+        out.rows[name] = {k: pooled(split_list, [s[k] for s in stats]) for k in stats[0]}
+    for a, b in _pairs(encoders, all_pairs):
+        shared = [k for k in per_split[a][0] if k in per_split[b][0]]
+        out.paired[(a, b)] = {k: pooled(split_list, difference([s[k] for s in per_split[a]],
+                                                               [s[k] for s in per_split[b]])) for k in shared}
+    return out
+
+
+def _pairs(names: list[str], all_pairs: bool) -> list[tuple[str, str]]:
+    """(first, other) for every other encoder, or every (earlier, later) pair."""
+    if all_pairs:
+        return [(a, b) for i, a in enumerate(names) for b in names[i + 1:]]
+    return [(names[0], b) for b in names[1:]]
+
+
+# one-figure helpers (the paper's point mass in the tests, quick looks from Python)
+def _one(z: np.ndarray, a: np.ndarray, episode_ids: np.ndarray, figure: str, *, history: int = 2,
+         model: str = "ridge", seed: int = 0, state: np.ndarray | None = None) -> Interval:
+    a = np.asarray(a, dtype=np.float64)
+    data = MarkovData(a[:, None] if a.ndim == 1 else a, np.asarray(episode_ids), state)
+    m = measure({"z": z}, data, histories=(history,), model=model, seed=seed, references=False)
+    return m.rows["z"][figure]
+
+
+def prediction_error(z, a, episode_ids, *, model: str = "ridge", seed: int = 0) -> float:
+    """Held-out error of f(z_t, a_t) -> z_{t+1}, MSE / Var(z_{t+1}) averaged over dimensions.
 
     0 is perfect; about 1 is no better than predicting the mean.
     """
-    z, a, ep = _check(z, a, episode_ids)
-    fit = _prediction(z, a, ep, 0, transition_rows(ep), model, seed)
-    return normalised_error(fit.y, fit.yhat)
+    return _one(z, a, episode_ids, "self_error", history=1, model=model, seed=seed).value
 
 
-def _gap(e_hist: float, e_now: float) -> float:
-    return 0.0 if e_now < 1e-9 else 1.0 - e_hist / e_now
-
-
-def markov_gap(z: np.ndarray, a: np.ndarray, episode_ids: np.ndarray, *, history: int = 2,
-               model: str = "ridge", seed: int = 0) -> float:
-    """1 - E_hist / E_now: how much a regressor that also sees ``history`` past steps gains.
-
-    Both regressors are fitted on the same transitions and split. About 0: the past adds
-    nothing (Markov); towards 1: the past holds what the present lacks.
-    """
+def markov_gap(z, a, episode_ids, *, history: int = 2, model: str = "ridge", seed: int = 0) -> float:
+    """The self-prediction error ratio 1 - E_hist / E_now (diluted by unpredictable dimensions)."""
     return markov_gap_interval(z, a, episode_ids, history=history, model=model, seed=seed).value
-
-
-def prediction_error_interval(z, a, episode_ids, *, model: str = "ridge", seed: int = 0) -> Interval:
-    """``prediction_error`` with its 95% bootstrap interval over held-out episodes."""
-    z, a, ep = _check(z, a, episode_ids)
-    fit = _prediction(z, a, ep, 0, transition_rows(ep), model, seed)
-    return _error_interval(fit, seed)
-
-
-def _error_interval(fit: _Fit, seed: int) -> Interval:
-    stat = lambda i: normalised_error(fit.y[i], fit.yhat[i])  # noqa: E731
-    return _bootstrap(fit.rows_ep, stat, normalised_error(fit.y, fit.yhat), seed)
 
 
 def markov_gap_interval(z, a, episode_ids, *, history: int = 2, model: str = "ridge", seed: int = 0) -> Interval:
     """``markov_gap`` with its 95% bootstrap interval over held-out episodes."""
-    if history < 1:
-        raise UsageError(f"history must be at least 1, got {history}")
-    z, a, ep = _check(z, a, episode_ids)
-    rows = transition_rows(ep, history)
-    now = _prediction(z, a, ep, 0, rows, model, seed)
-    hist = _prediction(z, a, ep, history, rows, model, seed)
-
-    def stat(i: np.ndarray) -> float:
-        return _gap(normalised_error(hist.y[i], hist.yhat[i]), normalised_error(now.y[i], now.yhat[i]))
-
-    value = _gap(normalised_error(hist.y, hist.yhat), normalised_error(now.y, now.yhat))
-    return _bootstrap(now.rows_ep, stat, value, seed)
+    return _one(z, a, episode_ids, f"self_ratio_h{history}", history=history, model=model, seed=seed)
 
 
-def r2(y: np.ndarray, yhat: np.ndarray) -> float:
-    """R^2 averaged over the varying dimensions of y (1 - normalised error)."""
-    return 1.0 - normalised_error(y, yhat)
-
-
-def state_probe_intervals(z: np.ndarray, states: dict[str, np.ndarray], episode_ids: np.ndarray,
-                          seed: int = 0) -> dict[str, Interval]:
-    """``state_probe`` with 95% bootstrap intervals."""
-    z = np.asarray(z, dtype=np.float64)
-    ep = np.asarray(episode_ids)
-    train_eps, _ = split_episodes(ep, seed)
-    targets = {k: np.asarray(v, dtype=np.float64).reshape(len(z), -1) for k, v in states.items()}
-    if "qpos" in targets and "qvel" in targets:
-        targets["both"] = np.concatenate([targets["qpos"], targets["qvel"]], axis=1)
-    out = {}
-    for name, y in targets.items():
-        fit = _fit_heldout(z, y, ep, train_eps, "ridge", seed)
-        stat = lambda i, f=fit: r2(f.y[i], f.yhat[i])  # noqa: E731
-        out[name] = _bootstrap(fit.rows_ep, stat, r2(fit.y, fit.yhat), seed)
-    return out
+def self_cmi(z, a, episode_ids, *, history: int = 2, model: str = "ridge", seed: int = 0) -> float:
+    """I(z_{t+1}; z_{t-1..t-h}, a_{t-1..t-h} | z_t, a_t) in nats, Gaussian, on held-out residuals."""
+    return _one(z, a, episode_ids, f"self_cmi_h{history}", history=history, model=model, seed=seed).value
 
 
 def state_probe(z: np.ndarray, states: dict[str, np.ndarray], episode_ids: np.ndarray,
@@ -302,27 +349,24 @@ def state_probe(z: np.ndarray, states: dict[str, np.ndarray], episode_ids: np.nd
 
     Args:
         z: latents (N, d).
-        states: {"qpos": (N, nq), "qvel": (N, nv)}; with both, "both" (their concatenation) is added.
+        states: {"qpos": (N, nq)} and optionally {"qvel": (N, nv)}.
         episode_ids: (N,) episode of each row.
 
     Returns:
-        {"qpos": R^2, "qvel": R^2, "both": R^2} (R^2 averaged over state dimensions).
+        {"qpos": R^2, "qvel": R^2, "both": R^2} (R^2 averaged over state dimensions; "qvel" and
+        "both" only when qvel is given).
     """
-    return {k: v.value for k, v in state_probe_intervals(z, states, episode_ids, seed).items()}
+    qpos = np.asarray(states["qpos"], dtype=np.float64).reshape(len(z), -1)
+    parts = [qpos] + ([np.asarray(states["qvel"], dtype=np.float64).reshape(len(z), -1)] if "qvel" in states else [])
+    data = MarkovData(np.zeros((len(z), 1)), np.asarray(episode_ids), np.concatenate(parts, axis=1),
+                      position_dims=qpos.shape[1])
+    rows = measure({"z": z}, data, histories=(1,), seed=seed, references=False).rows["z"]
+    out = {"qpos": rows["r2_qpos"].value}
+    if "qvel" in states:
+        out.update(qvel=rows["r2_qvel"].value, both=rows["r2_both"].value)
+    return out
 
 
-def own_model_error_interval(z: np.ndarray, zhat_next: np.ndarray, episode_ids: np.ndarray,
-                             seed: int = 0) -> Interval:
-    """Normalised error of a checkpoint's own transition model on the held-out transitions.
-
-    Args:
-        z: latents (N, d) in time order within episodes.
-        zhat_next: the model's prediction g(z_t, psi(a_t)) for every row (N, d).
-        episode_ids: (N,).
-    """
-    ep = np.asarray(episode_ids)
-    _, test_eps = split_episodes(ep, seed)
-    rows = transition_rows(ep)
-    rows = rows[np.isin(ep[rows], test_eps)]
-    fit = _Fit(np.asarray(z, dtype=np.float64)[rows + 1], np.asarray(zhat_next, dtype=np.float64)[rows], ep[rows])
-    return _error_interval(fit, seed)
+__all__ = ["BOOTSTRAP", "HISTORIES", "MIN_INTERVAL_EPISODES", "MODELS", "Interval", "MarkovData", "Measures",
+           "episodes_for", "markov_gap", "markov_gap_interval", "measure", "prediction_error", "self_cmi",
+           "split_episodes", "state_probe", "transition_rows"]

@@ -1,4 +1,4 @@
-"""`cody markov`: the Markov metrics of several checkpoints on one shared set of observations."""
+"""`cody markov`: the Markov measures of several checkpoints on one shared set of observations."""
 
 from __future__ import annotations
 
@@ -15,24 +15,44 @@ from ..envs import get_task
 from ..external import checkpoint_name, is_external, load_any_encoder
 from ..errors import UsageError
 from ..fileio import atomic_write_text
+from ..options import option
+from ..palette import REFERENCE_COLOR, method_color
 from ..runs import encoder_file
 from .coloring import DOMAIN_JOINTS
-from .markov import (MIN_INTERVAL_EPISODES, MODELS, Interval, episodes_for, markov_gap_interval,
-                     own_model_error_interval, prediction_error_interval, split_episodes, state_probe_intervals)
+from .markov import ACTIONS_ONLY, HISTORIES, ORACLE, MarkovData, Measures, episodes_for, measure, split_episodes
 from .plots import new_figure, save_figure
-from ..options import option
-from .rollouts import Rollouts, check_policy, collect_shared, describe_policy, encode_rollouts, require_pixels
+from .regress import MODELS
+from .resample import MIN_INTERVAL_EPISODES, Interval
+from .rollouts import (Rollouts, check_policy, check_workers, collect_shared, default_workers, describe_policy,
+                       encode_rollouts, require_pixels)
 
-METRIC_LABELS = {
-    "prediction_error": "prediction error (0 best)",
-    "markov_gap": "Markov gap (0 = Markov)",
-    "r2_qpos": "R^2 qpos (angles as cos, sin)",
-    "r2_qvel": "R^2 qvel",
-    "own_model_error": "own model error (0 best)",
-}
+REFERENCES = (ORACLE, ACTIONS_ONLY)
+PAIRS = ("first", "all")
 
 
-Y_CLIP = 1.5  # the metrics live near [0, 1]; larger values are written on their bars
+def parse_histories(text: str) -> list[int]:
+    """``1,2,4`` -> [1, 2, 4]; UsageError naming the bad item."""
+    out = []
+    for item in (x.strip() for x in str(text).split(",")):
+        if not item.lstrip("-").isdigit():
+            raise UsageError(f"--history {text}: '{item}' is not a whole number; give e.g. 1,2,4")
+        out.append(int(item))
+    return out
+
+
+def metric_labels(histories: tuple[int, ...]) -> dict[str, str]:
+    """Column key -> label, in table order, for these history lengths (the self-prediction
+    columns use the longest)."""
+    h = histories[-1]
+    labels = {"next_state_error": "next-state error (0 best)",
+              "explained": "explained beyond actions (0 = holds nothing)"}
+    labels.update({f"history_gain_h{k}": f"history gain h={k} (0 = Markov)" for k in histories})
+    labels.update({"self_error": "self-prediction error (0 best)",
+                   f"self_cmi_h{h}": f"self CMI h={h}, nats (0 = Markov)",
+                   f"self_ratio_h{h}": f"self error ratio h={h} (diluted by noise dims)",
+                   "r2_qpos": "R^2 qpos (angles as cos, sin)", "r2_qvel": "R^2 qvel",
+                   "own_model_error": "own model error (0 best)"})
+    return labels
 
 
 @dataclass
@@ -43,14 +63,22 @@ class MarkovConfig:
     episodes: int = option(30, f"Episodes to roll out; a third are held out for the metrics (30: 10 held out; "
                            f"fewer than {MIN_INTERVAL_EPISODES} held out print no interval). "
                            "A cartpole episode takes about 5 s on 2 CPU cores, a walker one about 20 s.")
-    history: int = option(2, "Past steps the history regressor of the Markov gap sees.")
-    model: str = option("ridge", f"Regressor: {', '.join(MODELS)} (ridge: penalty by grouped CV over episodes; "
-                        "mlp: early stopping on held-out episodes).")
+    history: list[int] = option(list(HISTORIES), "Past steps the history regressors see, comma-separated; "
+                                "each gives a history gain, the self-prediction columns use the longest.",
+                                parse=parse_histories)
+    model: str = option("ridge", f"Regressor: {', '.join(MODELS)} (ridge: a penalty per target by grouped "
+                        "CV over episodes; mlp: early stopping on held-out episodes). Probes are ridge.")
+    splits: int = option(1, "Episode splits to repeat the measurement on (seeds seed..seed+N-1): the "
+                         "mean over splits, their spread, and an interval pooling every split's resamples.")
+    pairs: str = option("first", "Paired differences: first (the first checkpoint minus each other one) or all "
+                        "(every earlier minus every later one).")
     policy: str | None = option(None, "What acts in the rollouts: random, trained (the first checkpoint's "
                                 "policy.pt), or a policy.pt / run folder. Default: random when several "
                                 "checkpoints are compared (no compared encoder drives the actions), the "
                                 "checkpoint's own policy when it is alone.")
     seed: int = option(0, "Seed of rollouts, split and bootstrap.")
+    workers: int = option(default_workers(), "Worker processes that roll out episodes (default: the cores "
+                          "available); the rollouts are the same for any count.")
     out: str | None = option(None, "Output folder (default: <first run folder>/analysis).")
     show_progress: bool = option(True, "Show a progress bar while rolling out.", cli=False)
 
@@ -60,18 +88,24 @@ class MarkovConfig:
             raise UsageError("give at least one checkpoint")
         if self.model not in MODELS:
             raise UsageError(f"unknown model '{self.model}'; choose one of: {', '.join(MODELS)}")
-        if self.history < 1:
-            raise UsageError(f"history must be at least 1, got {self.history}")
+        if not self.history or min(self.history) < 1:
+            raise UsageError(f"--history {','.join(map(str, self.history))}: every history must be at least 1")
         if self.episodes < 3:
             raise UsageError(f"episodes must be at least 3 (2 to fit on, 1 held out), got {self.episodes}")
+        if self.splits < 1:
+            raise UsageError(f"--splits {self.splits}: need at least 1 episode split")
+        if self.pairs not in PAIRS:
+            raise UsageError(f"--pairs {self.pairs}: choose one of: {', '.join(PAIRS)}")
+        check_workers(self.workers)
         check_policy(self.policy)
 
 
 @dataclass
 class MarkovResult:
-    """Per-checkpoint figures (each an Interval) and the written files."""
+    """Per-checkpoint figures (each an Interval as a dict), paired differences and the written files."""
 
     rows: list[dict[str, Any]] = field(default_factory=list)
+    paired: list[dict[str, Any]] = field(default_factory=list)
     json_path: Path | None = None
     png_path: Path | None = None
     warnings: list[str] = field(default_factory=list)   # one line each, for the terminal
@@ -87,36 +121,36 @@ def _own_model_predictions(path: Path, z: np.ndarray, actions: np.ndarray) -> np
         return g(zt, psi(at)).numpy()
 
 
+def _joints(task: str, nq: int) -> tuple[tuple[str, str], ...]:
+    domain = get_task(task).domain
+    joints = DOMAIN_JOINTS.get(domain)
+    if joints is None or len(joints) != nq:
+        known = ", ".join(sorted(DOMAIN_JOINTS))
+        raise UsageError(f"task {task}: its state features are unknown (domain '{domain}' with {nq} positions); "
+                         f"cody markov knows the domains {known}")
+    return joints
+
+
 def probe_positions(qpos: np.ndarray, task: str) -> np.ndarray:
     """The positions a probe should read: slide joints as they are, each hinge angle as its
     (cos, sin). Pixels show an angle modulo a turn, and a pole that spins (random actions on
-    cartpole reach 15 turns) makes the raw angle unreadable by any encoder."""
-    joints = DOMAIN_JOINTS.get(get_task(task).domain)
-    if joints is None or len(joints) != qpos.shape[1]:
-        return qpos
+    cartpole reach 15 turns) makes the raw angle unreadable by any encoder.
+
+    Raises:
+        UsageError: a task whose joints are not known (no way to tell hinges from slides).
+    """
     cols = []
-    for i, (_, kind) in enumerate(joints):
+    for i, (_, kind) in enumerate(_joints(task, qpos.shape[1])):
         cols += [qpos[:, i]] if kind == "slide" else [np.cos(qpos[:, i]), np.sin(qpos[:, i])]
     return np.stack(cols, axis=1)
 
 
-def measure(path: Path, enc_meta: dict[str, Any], ro: Rollouts, z: np.ndarray, cfg: MarkovConfig) -> dict[str, Any]:
-    """Every metric of one encoder's latents ``z`` of the rollouts (``enc_meta``: its checkpoint's metadata)."""
-    probe = state_probe_intervals(z, {"qpos": probe_positions(ro.qpos, enc_meta["task"]), "qvel": ro.qvel},
-                                  ro.episodes, seed=cfg.seed)
-    metrics: dict[str, Interval | None] = {
-        "prediction_error": prediction_error_interval(z, ro.actions, ro.episodes, model=cfg.model, seed=cfg.seed),
-        "markov_gap": markov_gap_interval(z, ro.actions, ro.episodes, history=cfg.history, model=cfg.model,
-                                          seed=cfg.seed),
-        "r2_qpos": probe["qpos"], "r2_qvel": probe["qvel"], "r2_both": probe["both"],
-        "own_model_error": None,
-    }
-    zhat = _own_model_predictions(path, z, ro.actions)
-    if zhat is not None:
-        metrics["own_model_error"] = own_model_error_interval(z, zhat, ro.episodes, seed=cfg.seed)
-    return {"checkpoint": str(path), "task": enc_meta["task"], "method": enc_meta["method"],
-            "env_step": enc_meta["env_step"], "latent_dim": enc_meta["latent_dim"],
-            "metrics": {k: (v.as_dict() if v is not None else None) for k, v in metrics.items()}}
+def markov_data(ro: Rollouts, task: str) -> MarkovData:
+    """The rows every encoder of ``task`` is measured on: actions, episodes, the state as the
+    pixels show it (positions, then velocities) and the rewards."""
+    positions = probe_positions(ro.qpos, task)
+    return MarkovData(actions=ro.actions, episodes=ro.episodes, state=np.concatenate([positions, ro.qvel], axis=1),
+                      reward=ro.rewards, position_dims=positions.shape[1])
 
 
 def _group_by_task(paths: list[Path]) -> dict[str, list[tuple[Path, LoadedEncoder]]]:
@@ -136,63 +170,132 @@ def _interval_warning(heldout: int, episodes: int) -> str | None:
             f"{MIN_INTERVAL_EPISODES} held-out episodes, 30 for 10")
 
 
+def _measure_task(group: list[tuple[Path, LoadedEncoder]], cfg: MarkovConfig, result: MarkovResult) -> None:
+    """Roll out once for a task's encoders, measure them all on those rows, add rows and pairs."""
+    paths = [p for p, _ in group]
+    shared = collect_shared(paths, cfg.policy, episodes=cfg.episodes, seed=cfg.seed,
+                            show_progress=cfg.show_progress, workers=cfg.workers)
+    ro, task = shared.rollouts, group[0][1].meta["task"]
+    result.warnings += [shared.warning] if shared.warning else []
+    heldout = len(split_episodes(ro.episodes, cfg.seed)[1])
+    note = _interval_warning(heldout, cfg.episodes)
+    result.warnings += [note] if note and note not in result.warnings else []
+    names = {p: _unique_name(p, [q for q, _ in group]) for p, _ in group}
+    latents, own = {}, {}
+    for p, enc in group:
+        latents[names[p]] = ro.latents if p == shared.source else encode_rollouts(ro, enc)
+        own[names[p]] = _own_model_predictions(p, latents[names[p]], ro.actions)
+    m = measure(latents, markov_data(ro, task), own=own, histories=cfg.history, model=cfg.model, seed=cfg.seed,
+                splits=cfg.splits, all_pairs=cfg.pairs == "all")
+    common = dict(task=task, policy=describe_policy(shared.policy), episodes=cfg.episodes, heldout_episodes=heldout,
+                  model=cfg.model, histories=list(m.histories), splits=cfg.splits)
+    for p, enc in group:
+        meta = enc.meta
+        result.rows.append({"name": names[p], "checkpoint": str(p), "method": meta["method"],
+                            "env_step": meta["env_step"], "latent_dim": meta["latent_dim"], **common,
+                            "metrics": _as_dicts(m.rows[names[p]])})
+    for ref in REFERENCES:
+        result.rows.append({"name": ref, "checkpoint": None, "method": "reference", "env_step": None,
+                            "latent_dim": None, **common, "metrics": _as_dicts(m.rows[ref])})
+    for (a, b), figures in m.paired.items():
+        result.paired.append({"a": a, "b": b, **common, "metrics": _as_dicts(figures)})
+    result.warnings += _holds_nothing(m, list(names.values()))
+
+
+def _unique_name(path: Path, paths: list[Path]) -> str:
+    """The checkpoint's table name, with its path when two compared checkpoints share it."""
+    name = checkpoint_name(path)
+    return name if [checkpoint_name(q) for q in paths].count(name) == 1 else str(path)
+
+
+def _as_dicts(figures: dict[str, Interval]) -> dict[str, dict[str, Any]]:
+    return {k: v.as_dict() for k, v in figures.items()}
+
+
+def _holds_nothing(m: Measures, names: list[str]) -> list[str]:
+    """A line for each encoder whose latent explains no more of the next state than the actions."""
+    out = []
+    for name in names:
+        ex = m.rows[name]["explained"]
+        if ex.value < 0.02 or (ex.low is not None and ex.low <= 0):
+            out.append(f"{name}: its latent explains no more of the next state than the actions alone "
+                       f"({ex.value:+.3f}): it holds (almost) nothing, so small gains mean nothing about "
+                       "Markovianity")
+    return out
+
+
 def run_markov(cfg: MarkovConfig) -> MarkovResult:
     """Collect rollouts once per task (random actions when several checkpoints are compared, the
     checkpoint's own policy when it is alone, or ``cfg.policy``), encode them with every checkpoint
-    of that task, measure, and write markov.json and markov.png.
+    of that task, measure them on the same rows and splits, and write markov.json and markov.png.
 
     Raises:
-        UsageError: bad options or a state-sac checkpoint. CheckpointError: unreadable files.
+        UsageError: bad options, a state-sac checkpoint, a history too long for the episodes or
+            a task whose state features are unknown. CheckpointError: unreadable files.
     """
     cfg.validate()
     paths = [encoder_file(c) for c in cfg.checkpoints]
     result = MarkovResult()
-    for task, group in _group_by_task(paths).items():
-        shared = collect_shared([p for p, _ in group], cfg.policy, episodes=cfg.episodes, seed=cfg.seed,
-                                show_progress=cfg.show_progress)
-        ro = shared.rollouts
-        result.warnings += [shared.warning] if shared.warning else []
-        heldout = len(split_episodes(ro.episodes, cfg.seed)[1])
-        note = _interval_warning(heldout, cfg.episodes)
-        result.warnings += [note] if note and note not in result.warnings else []
-        for p, enc in group:
-            z = ro.latents if p == shared.source else encode_rollouts(ro, enc)
-            row = measure(p, enc.meta, ro, z, cfg)
-            row.update(policy=describe_policy(shared.policy), episodes=cfg.episodes, heldout_episodes=heldout,
-                       model=cfg.model, history=cfg.history)
-            result.rows.append(row)
+    for group in _group_by_task(paths).values():
+        _measure_task(group, cfg, result)
     out = Path(cfg.out) if cfg.out else paths[0].parent / "analysis"
-    result.json_path = atomic_write_text(out / "markov.json", json.dumps(result.rows, indent=2) + "\n")
+    doc = {"rows": result.rows, "paired": result.paired}
+    result.json_path = atomic_write_text(out / "markov.json", json.dumps(doc, indent=2) + "\n")
     result.png_path = markov_png(result.rows, out / "markov.png")
     return result
 
 
-def _label(row: dict[str, Any]) -> str:
-    return f"{checkpoint_name(row['checkpoint'])} ({row['method']})"
-
-
-def format_value(m: dict[str, Any] | None) -> str:
-    """'0.123 [0.100, 0.150]', the estimate alone where there is no interval, 'n/a' for no figure."""
+def format_value(m: dict[str, Any] | None, signed: bool = False) -> str:
+    """'0.123 [0.100, 0.150]', then ' sd 0.010' (the spread over splits) with several splits;
+    the estimate alone where there is no interval; 'n/a' for no figure."""
     if m is None:
         return "n/a"
-    if m["low"] is None:
-        return f"{m['value']:.3f}"
-    return f"{m['value']:.3f} [{m['low']:.3f}, {m['high']:.3f}]"
+    fmt = "{:+.3f}" if signed else "{:.3f}"
+    text = fmt.format(m["value"])
+    if m["low"] is not None:
+        text += f" [{fmt.format(m['low'])}, {fmt.format(m['high'])}]"
+    if m.get("split_sd") is not None:
+        text += f" sd {m['split_sd']:.3f}"
+    return text
 
 
-TABLE_KEYS = ["prediction_error", "markov_gap", "r2_qpos", "r2_qvel", "own_model_error"]
+def _histories(rows: list[dict[str, Any]]) -> tuple[int, ...]:
+    return tuple(rows[0].get("histories", HISTORIES)) if rows else HISTORIES
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
-    """Markdown table: one row per checkpoint, each figure with its 95% interval and, beside them,
-    the number of held-out episodes the intervals are over."""
-    head = ("| checkpoint | task | method | step | held-out episodes | "
-            + " | ".join(METRIC_LABELS[k] for k in TABLE_KEYS) + " |")
-    lines = [head, "|" + "---|" * (5 + len(TABLE_KEYS))]
+    """Markdown table: one row per checkpoint and reference, each figure with its 95% interval
+    and, beside them, the number of held-out episodes the intervals are over."""
+    labels = metric_labels(_histories(rows))
+    head = "| checkpoint | task | method | step | held-out episodes | " + " | ".join(labels.values()) + " |"
+    lines = [head, "|" + "---|" * (5 + len(labels))]
     for r in rows:
-        cells = [format_value(r["metrics"][k]) for k in TABLE_KEYS]
-        lines.append(f"| {checkpoint_name(r['checkpoint'])} | {r['task']} | {r['method']} | {r['env_step']} | "
-                     f"{r['heldout_episodes']} | " + " | ".join(cells) + " |")
+        cells = [format_value(r["metrics"].get(k)) for k in labels]
+        step = "" if r["env_step"] is None else r["env_step"]
+        lines.append(f"| {r['name']} | {r['task']} | {r['method']} | {step} | {r['heldout_episodes']} | "
+                     + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def _verdict(m: dict[str, Any]) -> str:
+    if m["low"] is None:
+        return "(no interval)"
+    return "separate" if m["low"] > 0 or m["high"] < 0 else "not separated"
+
+
+def format_paired(paired: list[dict[str, Any]], rows: list[dict[str, Any]]) -> str:
+    """Markdown table of each figure's paired difference A - B (the first checkpoint minus each
+    other one, or every pair), its 95% paired-bootstrap interval over the same held-out episodes,
+    and a verdict."""
+    if not paired:
+        return ""
+    labels = metric_labels(_histories(rows))
+    head = "| A - B | held-out episodes | " + " | ".join(labels.values()) + " |"
+    lines = [head, "|" + "---|" * (2 + len(labels))]
+    for p in paired:
+        cells = [("n/a" if k not in p["metrics"] else
+                  f"{format_value(p['metrics'][k], signed=True)} {_verdict(p['metrics'][k])}") for k in labels]
+        lines.append(f"| {p['a']} - {p['b']} | {p['heldout_episodes']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
 
 
@@ -204,33 +307,40 @@ def error_bar(m: dict[str, Any] | None) -> tuple[float, float]:
     return max(0.0, m["value"] - m["low"]), max(0.0, m["high"] - m["value"])
 
 
+def _panel_keys(rows: list[dict[str, Any]]) -> list[str]:
+    h = _histories(rows)[-1]
+    return ["next_state_error", "explained", f"history_gain_h{h}", f"self_cmi_h{h}", f"self_ratio_h{h}",
+            "r2_qpos", "r2_qvel", "own_model_error"]
+
+
 def markov_png(rows: list[dict[str, Any]], path: Path) -> Path:
-    """Grouped bars (one group per metric, one bar per checkpoint) with 95% intervals."""
-    keys = list(METRIC_LABELS)
-    fig = new_figure(10, 4.5)
-    ax = fig.add_subplot()
-    width = 0.8 / max(1, len(rows))
-    for i, r in enumerate(rows):
-        vals, lo, hi = [], [], []
-        for k in keys:
-            m = r["metrics"][k]
-            v = np.nan if m is None else m["value"]
-            below, above = error_bar(m) if m is not None and abs(v) <= Y_CLIP else (0.0, 0.0)
-            vals.append(v)
-            lo.append(below)
-            hi.append(above)
-        x = np.arange(len(keys)) + (i - (len(rows) - 1) / 2) * width
-        ax.bar(x, np.clip(vals, -Y_CLIP, Y_CLIP), width, yerr=[lo, hi], capsize=3, label=_label(r))
-        for xi, v in zip(x, vals):
-            if np.isfinite(v) and abs(v) > Y_CLIP:  # off the scale: print the value on the bar
-                ax.text(xi, np.sign(v) * Y_CLIP, f"{v:.3g}", ha="center", va="bottom", fontsize=7)
-    ax.set_ylim(-0.2, Y_CLIP * 1.08)
-    ax.set_xticks(np.arange(len(keys)), [METRIC_LABELS[k] for k in keys], fontsize=8)
-    ax.axhline(0, color="black", linewidth=0.5)
+    """One panel per figure: a bar per checkpoint (its method's colour) with its 95% interval,
+    the references (oracle, actions only) as lines where they have the figure."""
+    keys, labels = _panel_keys(rows), metric_labels(_histories(rows))
+    encoders = [r for r in rows if r["method"] != "reference"]
+    fig = new_figure(3.2 * 4, 3.0 * 2)
+    for i, key in enumerate(keys):
+        ax = fig.add_subplot(2, 4, i + 1)
+        for j, r in enumerate(encoders):
+            m = r["metrics"].get(key)
+            if m is None:
+                continue
+            below, above = error_bar(m)
+            ax.bar(j, m["value"], 0.7, yerr=[[below], [above]], capsize=3,
+                   color=method_color(r["method"], j), label=r["name"])
+        for r, style in zip([r for r in rows if r["method"] == "reference"], ("--", ":")):
+            if key in r["metrics"]:
+                ax.axhline(r["metrics"][key]["value"], color=REFERENCE_COLOR, linestyle=style, linewidth=1,
+                           label=r["name"])
+        ax.axhline(0, color="black", linewidth=0.5)
+        ax.set_xticks([])
+        ax.set_title(labels[key], fontsize=8)
+    handles, names = fig.axes[0].get_legend_handles_labels()
+    fig.legend(handles, names, loc="lower center", ncol=min(6, len(names)), fontsize=8)
     heldout = sorted({r.get("heldout_episodes", 0) for r in rows})
     bars = "95% intervals" if heldout[0] >= MIN_INTERVAL_EPISODES else "no intervals below 5 held-out episodes"
-    ax.set_title(f"Markov metrics on {'/'.join(map(str, heldout))} held-out episodes "
-                 f"({rows[0]['model']} regressors, {bars})", fontsize=10)
-    ax.legend(fontsize=8)
-    fig.tight_layout()
+    splits = rows[0].get("splits", 1)
+    fig.suptitle(f"Markov measures on {'/'.join(map(str, heldout))} held-out episodes, {splits} split"
+                 f"{'s' if splits != 1 else ''} ({rows[0]['model']} regressors, {bars})", fontsize=10)
+    fig.tight_layout(rect=(0, 0.08, 1, 0.95))
     return save_figure(fig, path)
