@@ -30,10 +30,10 @@ def sweep_command(cfg: SweepConfig) -> None:
 
 @config_command(ReportConfig)
 def report_command(cfg: ReportConfig) -> None:
-    """Tables (mean +- standard error over seeds), curves per task, and compute per method."""
-    result = make_report(cfg.root, cfg.at, cfg.out, cfg.paper)
+    """Tables (mean +- standard error, IQM, last-3 mean, probability of improvement), curves per task, compute."""
+    result = make_report(cfg.root, cfg.at, cfg.out, cfg.paper, cfg.paper_range)
     typer.echo(result.markdown)
-    typer.echo(f"\ntable:   {result.table_md}, {result.table_csv}")
+    typer.echo(f"\ntable:   {result.table_md}, {result.table_csv}, {result.improvement_csv}")
     typer.echo(f"curves:  {', '.join(str(c) for c in result.curves)}")
     typer.echo(f"compute: {result.compute_md}")
 

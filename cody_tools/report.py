@@ -13,6 +13,7 @@ import numpy as np
 
 from .errors import UsageError
 from .analysis.plots import mean_band, new_figure, save_figure
+from .analysis.rl_stats import Estimate, iqm, last_mean, probability_of_improvement
 from .fileio import atomic_write_text
 from . import runs as run_files
 from .config import preset_of
@@ -20,6 +21,13 @@ from .envs import TASKS
 from .methods import METHODS, trained_as
 from .options import option
 from .paper import PAPER_COMPUTE, paper_value
+from .palette import method_color
+
+# the repository's shipped run folders, wherever `cody report` is started from
+SHIPPED_ROOT = Path(__file__).resolve().parents[1] / run_files.ROOT
+SEED_LINES_BELOW = 5   # curves: fewer seeds than this draw each seed, not a t band
+PAPER_RANGE = (0, 1000)
+LINE_STYLES = {"scratch": "-", "frozen": "--", "finetuned": "-."}
 
 
 @dataclass
@@ -34,6 +42,9 @@ class Run:
     seconds_per_1k: float | None = None
     device: str = "unknown"
     signature: dict[str, str] = field(default_factory=dict)   # settings that split a label's runs
+    source: str = "none"        # what the arm was given before the target task
+    color_method: str = ""      # the method whose palette colour the curve takes
+    mode: str = "scratch"       # scratch, frozen or finetuned: the curve's line style
 
 
 @dataclass
@@ -45,34 +56,102 @@ class Cell:
     n: int
     wanted: int
     missing: list[str] = field(default_factory=list)   # run folders without an eval at or before the step
+    values: list[float] = field(default_factory=list)  # each seed's return at the step
+    iqm: Estimate | None = None
+    last3: float | None = None                         # mean over seeds of each seed's last 3 evaluations
+    source: str = "none"
+
+
+def _mode(cfg: dict) -> str:
+    """'frozen' or 'finetuned' for a transfer run (it loaded an encoder), else 'scratch'."""
+    if not cfg.get("encoder_init"):
+        return "scratch"
+    return "frozen" if cfg.get("freeze_encoder", True) else "finetuned"
 
 
 def _method_label(cfg: dict, path: Path) -> str:
     # a transfer run trains pixel-sac heads on a loaded encoder: named by its source, not its folder
     if cfg.get("encoder_init"):
-        mode = "finetuned" if not cfg.get("freeze_encoder", True) else "frozen"
-        return f"transfer[{mode} {_transfer_source(cfg, path)}]"
+        method, task = _transfer_source(cfg, path)
+        return f"transfer[{_mode(cfg)} {method} from {task}]" if task else f"transfer[{_mode(cfg)} {method}]"
     method = trained_as(cfg)
     if run_files.transfer_arm_of(path) == "baseline":
         return f"{method} (transfer baseline)"
     return method
 
 
-def _transfer_source(cfg: dict, path: Path) -> str:
-    """'<method> from <task>' of a transfer run's encoder: from its seed's transfer.json, else the
-    source run's config.json, else the source folder's name (``<task>-<method>[-seed<N>]``)."""
+def _transfer_info(path: Path) -> dict:
+    """The seed's transfer.json of a transfer arm, else {}."""
     info = path.parent / run_files.TRANSFER_INFO
     if run_files.transfer_arm_of(path) and info.is_file():
-        data = run_files.read_json(path.parent, run_files.TRANSFER_INFO)
-        if "source_task" in data and "source_method" in data:
-            return f"{data['source_method']} from {data['source_task']}"
+        return run_files.read_json(path.parent, run_files.TRANSFER_INFO)
+    return {}
+
+
+def _transfer_source(cfg: dict, path: Path) -> tuple[str, str | None]:
+    """(method, task) of a transfer run's encoder: from its seed's transfer.json, else the
+    source run's config.json, else the source folder's name (``<task>-<method>[-seed<N>]``);
+    (folder name, None) when none of them tells."""
+    data = _transfer_info(path)
+    if "source_task" in data and "source_method" in data:
+        return data["source_method"], data["source_task"]
     src = Path(cfg["encoder_init"]).parent
     if (src / run_files.CONFIG).is_file():
         data = run_files.read_json(src)
         if "task" in data and "method" in data:
-            return f"{trained_as(data)} from {data['task']}"
+            return trained_as(data), data["task"]
     parsed = run_files.parse_run_name(src.name, TASKS, METHODS)
-    return f"{parsed[1]} from {parsed[0]}" if parsed else src.name
+    return (parsed[1], parsed[0]) if parsed else (src.name, None)
+
+
+def _source_folders(cfg: dict, path: Path) -> list[tuple[Path, bool]]:
+    """Folders that may hold the source run, each with whether it is only a shipped folder of the
+    same name: the recorded encoder's folder (config.json, then transfer.json), then
+    ``checkpoints/<that name>`` here and in the repository (for a path recorded on another machine)."""
+    recorded = [Path(cfg["encoder_init"])]
+    if _transfer_info(path).get("checkpoint"):
+        recorded.append(Path(_transfer_info(path)["checkpoint"]))
+    found = [(p.parent, False) for p in recorded]
+    # a relative path was relative to where `cody transfer` ran: here, or the repository's root
+    found += [(SHIPPED_ROOT.parent / p.parent, False) for p in recorded if not p.is_absolute()]
+    for root in (run_files.ROOT, SHIPPED_ROOT):
+        found += [(root / p.parent.name, True) for p in recorded]
+    return found
+
+
+def _env_steps(folder: Path) -> int | None:
+    """Env steps of the run in ``folder``: its config.json's ``steps``, else its encoder.pt's ``env_step``."""
+    if (folder / run_files.CONFIG).is_file():
+        steps = run_files.read_json(folder).get("steps")
+        if isinstance(steps, int):
+            return steps
+    if (folder / run_files.ENCODER).is_file():
+        from .checkpoints import read_checkpoint
+
+        step = read_checkpoint(folder / run_files.ENCODER, None, mmap=True).get("env_step")
+        return step if isinstance(step, int) else None
+    return None
+
+
+def source_text(cfg: dict, path: Path) -> str:
+    """What a run was given before its task: "none" from scratch, else e.g. "100K env steps of
+    cartpole-balance (cody), frozen", the budget read off the source run's files ("env steps
+    unknown" without them; a trailing "†" when they came from a shipped folder of the same name)."""
+    if not cfg.get("encoder_init"):
+        return "none"
+    method, task = _transfer_source(cfg, path)
+    what = f"{task} ({method})" if task else method
+    for folder, by_name in _source_folders(cfg, path):
+        steps = _env_steps(folder)
+        if steps is not None:
+            return f"{step_label(steps)} env steps of {what}, {_mode(cfg)}" + (" †" if by_name else "")
+    return f"{what} (env steps unknown), {_mode(cfg)}"
+
+
+def _color_method(cfg: dict, path: Path) -> str:
+    """The method whose colour a run's curve takes: a transfer run takes its source's."""
+    method = _transfer_source(cfg, path)[0] if cfg.get("encoder_init") else trained_as(cfg)
+    return base_label(method.split("[")[0])
 
 
 def _signature(cfg: dict) -> dict[str, str]:
@@ -118,7 +197,8 @@ def find_runs(root: Path) -> list[Run]:
             if info.is_file() else "unknown"
         rows = [(r["step"], r["return_mean"]) for r in run_files.read_eval(folder)]
         runs.append(Run(folder, cfg["task"], _method_label(cfg, folder), int(cfg.get("seed", 0)),
-                        rows, run_files.seconds_per_1k(folder), device, _signature(cfg)))
+                        rows, run_files.seconds_per_1k(folder), device, _signature(cfg),
+                        source_text(cfg, folder), _color_method(cfg, folder), _mode(cfg)))
     name_differences(runs)
     return runs
 
@@ -134,26 +214,33 @@ def reached(evals: list[tuple[int, float]], step: int, tolerance: int = 0) -> bo
     return any(step - tolerance <= s <= step for s, _ in evals)
 
 
-def table(runs: list[Run], steps: list[int]) -> dict[tuple[str, str], dict[int, Cell]]:
-    """Mean and standard error over seeds of the return at each step, per (task, method)."""
+def _groups(runs: list[Run]) -> dict[tuple[str, str], list[Run]]:
     groups: dict[tuple[str, str], list[Run]] = defaultdict(list)
     for r in runs:
         groups[(r.task, r.method)].append(r)
-    out = {}
-    for key, group in sorted(groups.items()):
-        out[key] = {}
-        for step in steps:
-            vals, missing = [], []
-            for r in group:
-                v = value_at(r.evals, step)
-                if not reached(r.evals, step, tolerance=max(1, step // 100)):
-                    missing.append(str(r.path))
-                if v is not None:
-                    vals.append(v)
-            mean = float(np.mean(vals)) if vals else None
-            se = float(np.std(vals, ddof=1) / math.sqrt(len(vals))) if len(vals) > 1 else None  # one seed: no error
-            out[key][step] = Cell(mean, se, len(vals), len(group), missing)
-    return out
+    return dict(sorted(groups.items()))
+
+
+def _cell(group: list[Run], step: int) -> Cell:
+    """Statistics over the seeds of one label at one step."""
+    vals, missing, last3 = [], [], []
+    for r in group:
+        v = value_at(r.evals, step)
+        if not reached(r.evals, step, tolerance=max(1, step // 100)):
+            missing.append(str(r.path))
+        if v is not None:
+            vals.append(v)
+            last3.append(last_mean(r.evals, step))
+    mean = float(np.mean(vals)) if vals else None
+    se = float(np.std(vals, ddof=1) / math.sqrt(len(vals))) if len(vals) > 1 else None  # one seed: no error
+    source = "; ".join(sorted({r.source for r in group}))
+    return Cell(mean, se, len(vals), len(group), missing, vals, iqm(vals) if vals else None,
+                float(np.mean(last3)) if last3 else None, source)
+
+
+def table(runs: list[Run], steps: list[int]) -> dict[tuple[str, str], dict[int, Cell]]:
+    """Mean, standard error, IQM and last-three mean over seeds of the return at each step, per (task, method)."""
+    return {key: {step: _cell(group, step) for step in steps} for key, group in _groups(runs).items()}
 
 
 def _fmt(cell: Cell) -> str:
@@ -161,7 +248,19 @@ def _fmt(cell: Cell) -> str:
         return "missing"
     mark = " *" if cell.missing else ""
     spread = f" +- {cell.se:.0f}" if cell.se is not None else ""
-    return f"{cell.mean:.0f}{spread} (n={cell.n}){mark}"
+    return f"{cell.mean:.0f}{spread}{mark}"
+
+
+def _fmt_estimate(est: Estimate | None, digits: int = 0) -> str:
+    if est is None:
+        return "missing"
+    if est.low is None:
+        return f"{est.value:.{digits}f} (one seed: no interval)"
+    return f"{est.value:.{digits}f} [{est.low:.{digits}f}, {est.high:.{digits}f}]"
+
+
+def _fmt_n(cell: Cell) -> str:
+    return str(cell.n) if cell.n == cell.wanted else f"{cell.n} of {cell.wanted}"
 
 
 def step_label(step: int) -> str:
@@ -169,37 +268,128 @@ def step_label(step: int) -> str:
     return f"{step // 1000}K" if step % 1000 == 0 else str(step)
 
 
-def table_markdown(tab: dict, steps: list[int], paper: bool) -> str:
-    """The table as Markdown, the paper's numbers beside ours when ``paper``."""
-    head = ["task", "method"]
-    for s in steps:
-        head.append(step_label(s))
-        if paper:
-            head.append(f"paper {step_label(s)}")
+TABLE_NOTES = (
+    "n: seeds with an evaluation at or before the step. mean +- se: mean and standard error over "
+    "seeds of each seed's last evaluation at or before the step. IQM: interquartile mean over seeds "
+    "(rliable's 25% trimmed mean: it drops a quarter of the seeds at each end, none below 4 seeds, "
+    "where it is the mean) with a 95% stratified bootstrap interval; with 2-3 seeds that interval "
+    "cannot reach past the lowest and highest seed and is no more than a rough range. last 3: per "
+    "seed, the mean of its last three evaluations at or before the step, then the mean over seeds. "
+    "source: what the arm was given before the target task (none: from scratch).")
+SHIPPED_NOTE = ("† env steps read off the shipped checkpoints/ folder of the recorded encoder's folder "
+                "name: the recorded path does not exist here.")
+PAIR_NOTES = (
+    "P(A > B): the probability that a seed of A ends above a seed of B at the step, ties counting "
+    "half (rliable's probability of improvement; 0.5: no difference, 1: every seed of A above every "
+    "seed of B), with a 95% bootstrap interval that resamples each arm's seeds; with 2-3 seeds per "
+    "arm it is wide, and an interval at [1.00, 1.00] only says that no resample of so few seeds "
+    "reverses the order.")
+
+
+def table_markdown(tab: dict, steps: list[int], paper: bool, pairs: list[Pair] | None = None) -> str:
+    """The table as Markdown (one row per task, method and step), the paper's numbers beside ours
+    when ``paper``, its notes, and the table of probabilities of improvement (``pairs``, default
+    ``improvement_rows(tab, steps)``)."""
+    head = ["task", "method", "source", "step", "n", "mean +- se", "IQM [95% CI]", "last 3"]
+    head += ["paper"] if paper else []
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for (task, method), cells in tab.items():
-        row = [task, method]
         for s in steps:
-            row.append(_fmt(cells[s]))
+            c = cells[s]
+            row = [task, method, c.source, step_label(s), _fmt_n(c), _fmt(c), _fmt_estimate(c.iqm),
+                   "missing" if c.last3 is None else f"{c.last3:.0f}"]
             if paper:
                 pv = paper_value(task, base_label(method), s)
                 row.append(f"{pv[0]:.0f} +- {pv[1]:.0f}" if pv else "")
-        lines.append("| " + " | ".join(row) + " |")
-    if any(c.missing for cells in tab.values() for c in cells.values()):
-        lines.append("\n\\* some runs have no evaluation at this step yet; the value uses their last "
+            lines.append("| " + " | ".join(row) + " |")
+    cells = [c for cells in tab.values() for c in cells.values()]
+    lines += ["", TABLE_NOTES]
+    if any(c.missing for c in cells):
+        lines.append("\\* some runs have no evaluation at this step yet; the value uses their last "
                      "evaluation before it (see `missing` in table.csv).")
+    if any("†" in c.source for c in cells):
+        lines.append(SHIPPED_NOTE)
+    pairs = improvement_rows(tab, steps) if pairs is None else pairs
+    if pairs:
+        lines += ["", pairs_markdown(pairs), "", PAIR_NOTES]
     return "\n".join(lines)
+
+
+@dataclass
+class Pair:
+    """P(A > B) of two arms of one task at one step."""
+
+    task: str
+    a: str
+    b: str
+    step: int
+    n_a: int
+    n_b: int
+    estimate: Estimate
+
+
+def _arm_rank(label: str) -> int:
+    """Order of the arms in a pair: transfer arms first, then other methods, then the scratch baselines."""
+    if label.startswith("transfer["):
+        return 0
+    return 2 if "(transfer baseline)" in label or base_label(label) in ("pixel-sac", "rad") else 1
+
+
+def improvement_rows(tab: dict, steps: list[int]) -> list[Pair]:
+    """P(A > B) for every pair of arms of the same task at every step, A the arm ranked first
+    (transfer, then other methods, then the pixel-sac/rad baselines; by label within a rank)."""
+    by_task: dict[str, list[str]] = defaultdict(list)
+    for task, method in tab:
+        by_task[task].append(method)
+    out = []
+    for task, arms in sorted(by_task.items()):
+        arms = sorted(arms, key=lambda m: (_arm_rank(m), m))
+        for i, a in enumerate(arms):
+            for b in arms[i + 1:]:
+                for s in steps:
+                    ca, cb = tab[(task, a)][s], tab[(task, b)][s]
+                    if ca.values and cb.values:
+                        out.append(Pair(task, a, b, s, ca.n, cb.n,
+                                        probability_of_improvement(ca.values, cb.values)))
+    return out
+
+
+def pairs_markdown(pairs: list[Pair]) -> str:
+    """The probabilities of improvement as a Markdown table."""
+    lines = ["| task | A | B | step | n (A, B) | P(A > B) [95% CI] |", "|---|---|---|---|---|---|"]
+    for p in pairs:
+        lines.append(f"| {p.task} | {p.a} | {p.b} | {step_label(p.step)} | {p.n_a}, {p.n_b} | "
+                     f"{_fmt_estimate(p.estimate, 2)} |")
+    return "\n".join(lines)
+
+
+def pairs_csv(pairs: list[Pair]) -> str:
+    buf = io.StringIO()
+    w = csv.writer(buf)
+    w.writerow(["task", "a", "b", "step", "n_a", "n_b", "p_a_above_b", "low", "high"])
+    for p in pairs:
+        e = p.estimate
+        w.writerow([p.task, p.a, p.b, p.step, p.n_a, p.n_b, e.value,
+                    "" if e.low is None else e.low, "" if e.high is None else e.high])
+    return buf.getvalue()
+
+
+def _blank(value: float | None) -> float | str:
+    return "" if value is None else value
 
 
 def table_csv(tab: dict, steps: list[int]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["task", "method", "step", "mean", "se", "n_seeds", "n_runs", "missing", "paper_mean", "paper_se"])
+    w.writerow(["task", "method", "source", "step", "mean", "se", "n_seeds", "n_runs", "iqm", "iqm_low",
+                "iqm_high", "last3_mean", "missing", "paper_mean", "paper_se"])
     for (task, method), cells in tab.items():
         for s in steps:
             c, pv = cells[s], paper_value(task, base_label(method), s)
-            w.writerow([task, method, s, "" if c.mean is None else c.mean, "" if c.se is None else c.se,
-                        c.n, c.wanted, ";".join(c.missing), pv[0] if pv else "", pv[1] if pv else ""])
+            est = c.iqm or Estimate(float("nan"))
+            w.writerow([task, method, c.source, s, _blank(c.mean), _blank(c.se), c.n, c.wanted,
+                        "" if c.iqm is None else est.value, _blank(est.low), _blank(est.high),
+                        _blank(c.last3), ";".join(c.missing), pv[0] if pv else "", pv[1] if pv else ""])
     return buf.getvalue()
 
 
@@ -220,27 +410,59 @@ def compute_markdown(runs: list[Run]) -> str:
     return "\n".join(lines)
 
 
-def curves_png(runs: list[Run], task: str, path: Path) -> Path:
-    """Mean and 95% confidence band (t over seeds) of the eval return per method."""
+def draws_seeds(n: int) -> bool:
+    """Whether a method's curve shows each of its ``n`` seeds (thin lines) instead of a t band."""
+    return n < SEED_LINES_BELOW
+
+
+def _spread_title(counts: list[int]) -> str:
+    """What the curves' lines and bands are, for the title."""
+    if all(n == 1 for n in counts):
+        return "one seed per method, no band"
+    parts = ["mean over seeds"]
+    if any(1 < n < SEED_LINES_BELOW for n in counts):
+        parts.append("thin lines: seeds")
+    if any(not draws_seeds(n) for n in counts):
+        parts.append("band: 95% t interval over n seeds")
+    if any(n == 1 for n in counts):
+        parts.append("n=1: no band")
+    return "; ".join(parts)
+
+
+def curves_figure(runs: list[Run], task: str, paper_range: bool = False):
+    """The figure of ``curves_png``: per method the mean over seeds, each seed as a thin line under
+    it with fewer than 5 seeds, else a 95% t band; one palette colour per method (a transfer arm
+    takes its source method's, dashed frozen, dash-dotted finetuned)."""
     fig = new_figure(7, 4.5)
     ax = fig.add_subplot()
-    by_method: dict[str, list[Run]] = defaultdict(list)
-    for r in runs:
-        if r.task == task:
-            by_method[r.method].append(r)
-    for method, group in sorted(by_method.items()):
+    by_method = {k[1]: g for k, g in _groups([r for r in runs if r.task == task]).items()}
+    counts = []
+    for index, (method, group) in enumerate(by_method.items()):
         steps, mean, half = mean_band([dict(r.evals) for r in group])
         if not len(steps):
             continue
-        ax.plot(steps, mean, label=f"{method} (n={len(group)})")
-        ax.fill_between(steps, mean - half, mean + half, alpha=0.2)
+        counts.append(len(group))
+        color, style = method_color(group[0].color_method, index), LINE_STYLES[group[0].mode]
+        ax.plot(steps, mean, color=color, linestyle=style, linewidth=2, label=f"{method} (n={len(group)})")
+        if len(group) > 1 and draws_seeds(len(group)):
+            for r in group:
+                ax.plot([s for s, _ in r.evals], [v for _, v in r.evals], color=color, linestyle=style,
+                        linewidth=0.7, alpha=0.5)
+        elif len(group) > 1:
+            ax.fill_between(steps, mean - half, mean + half, color=color, alpha=0.2)
     ax.set_xlabel("environment steps")
     ax.set_ylabel("eval return")
-    ax.set_ylim(-25, 1025)  # DMC returns lie in [0, 1000]; a t band over 2 seeds reaches far past them
-    ax.set_title(f"{task} (mean and 95% t band over seeds)")
+    if paper_range:
+        ax.set_ylim(*PAPER_RANGE)
+    ax.set_title(f"{task}: {_spread_title(counts)}", fontsize=10)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    return save_figure(fig, path)
+    return fig
+
+
+def curves_png(runs: list[Run], task: str, path: Path, paper_range: bool = False) -> Path:
+    """Write ``curves_figure`` of ``task`` as PNG."""
+    return save_figure(curves_figure(runs, task, paper_range), path)
 
 
 @dataclass
@@ -249,6 +471,7 @@ class ReportResult:
 
     table_md: Path
     table_csv: Path
+    improvement_csv: Path
     compute_md: Path
     curves: list[Path]
     markdown: str
@@ -270,6 +493,7 @@ class ReportConfig:
     at: list[int] = option([100_000, 500_000], "Comma-separated env steps of the table.", parse=parse_steps)
     out: str | None = option(None, "Output folder (default: ROOT/report).")
     paper: bool = option(True, "Show the paper's numbers beside ours.")
+    paper_range: bool = option(False, "Curves on the paper's y axis, [0, 1000] (default: fit the data).")
 
     def validate(self) -> None:
         """Raise UsageError on the first bad option."""
@@ -280,13 +504,15 @@ class ReportConfig:
 
 
 def make_report(root: str | Path, at: list[int] | None = None, out: str | Path | None = None,
-                paper: bool = True) -> ReportResult:
-    """Read every run under ``root`` and write table.md, table.csv, curves_<task>.png, compute.md.
+                paper: bool = True, paper_range: bool = False) -> ReportResult:
+    """Read every run under ``root`` and write table.md, table.csv, improvement.csv,
+    curves_<task>.png and compute.md.
 
     Raises:
         UsageError: ``root`` missing or holding no run folders, or a step below 1.
     """
-    cfg = ReportConfig(str(root), sorted(at or [100_000, 500_000]), None if out is None else str(out), paper)
+    cfg = ReportConfig(str(root), sorted(at or [100_000, 500_000]), None if out is None else str(out), paper,
+                       paper_range)
     cfg.validate()
     root, steps = Path(root), cfg.at
     runs = find_runs(root)
@@ -294,8 +520,11 @@ def make_report(root: str | Path, at: list[int] | None = None, out: str | Path |
         raise UsageError(f"no run folders (config.json + eval.csv) under {root}")
     out = Path(out) if out else root / "report"
     tab = table(runs, steps)
-    md = table_markdown(tab, steps, paper)
-    curves = [curves_png(runs, task, out / f"curves_{task}.png") for task in sorted({r.task for r in runs})]
+    pairs = improvement_rows(tab, steps)
+    md = table_markdown(tab, steps, paper, pairs)
+    curves = [curves_png(runs, task, out / f"curves_{task}.png", paper_range)
+              for task in sorted({r.task for r in runs})]
     return ReportResult(atomic_write_text(out / "table.md", md + "\n"),
                         atomic_write_text(out / "table.csv", table_csv(tab, steps)),
+                        atomic_write_text(out / "improvement.csv", pairs_csv(pairs)),
                         atomic_write_text(out / "compute.md", compute_markdown(runs) + "\n"), curves, md)

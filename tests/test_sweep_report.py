@@ -282,8 +282,130 @@ def test_report_errors_and_cli(tmp_path):
     write_run(tmp_path / "ok", "walker-walk", "cody", 1, [(0, 10), (100_000, 600)])
     r = runner.invoke(app, ["report", str(tmp_path / "ok"), "--at", "100000", "--no-paper"])
     assert r.exit_code == 0, r.output
-    assert "600 (n=1)" in r.output  # one seed: no standard error shown
+    # one seed: no standard error, no interval
+    assert "| walker-walk | cody | none | 100K | 1 | 600 | 600 (one seed: no interval) | 305 |" in r.output  # last 3: (10 + 600) / 2
     r = runner.invoke(app, ["report", str(tmp_path / "ok"), "--at", "1500,100000"])
     assert r.exit_code == 0 and "| 1500 |" in r.output and "| 100K |" in r.output
     r = runner.invoke(app, ["report", str(tmp_path / "ok"), "--at", "10k"])
     assert r.exit_code == 2 and "--at" in r.output
+
+
+def plain_iqm(values: list[float]) -> float:
+    """The mean of the middle half: rliable's 25% trimmed mean drops floor(n / 4) seeds at each end."""
+    x, k = np.sort(values), len(values) // 4
+    return float(x[k:len(x) - k].mean())
+
+
+@pytest.mark.parametrize("values", [[10, 50, 20, 90, 30, 70, 40, 60], [5, 1, 3], [2.0, 4.0], [7, 1, 9, 3, 5]])
+def test_iqm_is_the_mean_of_the_middle_half(values):
+    from cody_tools.analysis.rl_stats import iqm
+
+    est = iqm(values)
+    assert est.value == pytest.approx(plain_iqm(values))
+    assert min(values) <= est.low <= est.value <= est.high <= max(values)
+    assert iqm([10, 50, 20, 90, 30, 70, 40, 60]).value == pytest.approx(45.0)  # (30 + 40 + 50 + 60) / 4
+    one = iqm([42.0])
+    assert one.value == 42.0 and one.low is None and one.high is None
+
+
+def test_probability_of_improvement_known_answers():
+    from rliable import metrics
+    from cody_tools.analysis.rl_stats import pairwise_improvement, probability_of_improvement
+
+    above = probability_of_improvement([700, 800, 900], [100, 200, 300])
+    assert (above.value, above.low, above.high) == (1.0, 1.0, 1.0)
+    below = probability_of_improvement([100, 200, 300], [700, 800, 900])
+    assert (below.value, below.low, below.high) == (0.0, 0.0, 0.0)
+    same = probability_of_improvement([1, 2, 3], [1, 2, 3])
+    assert same.value == 0.5 and same.low < 0.5 < same.high
+    # 2 of the 4 pairs above, one tie: (2 + 0.5) / 4
+    assert probability_of_improvement([3, 5], [2, 5]).value == pytest.approx(0.625)
+    one = probability_of_improvement([3, 1], [2])
+    assert one.value == 0.5 and one.low is None
+    # the bootstrap's statistic is rliable's, ties included
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        x, y = rng.integers(0, 5, size=(4, 1)), rng.integers(0, 5, size=(3, 1))
+        assert pairwise_improvement(x, y) == pytest.approx(metrics.probability_of_improvement(x, y))
+
+
+def test_last_three_mean_up_to_the_step():
+    from cody_tools.analysis.rl_stats import last_mean
+
+    evals = [(0, 0.0), (5, 10.0), (10, 20.0), (15, 30.0), (20, 100.0)]
+    assert last_mean(evals, 15) == pytest.approx(20.0)   # 5, 10 and 15
+    assert last_mean(evals, 17) == pytest.approx(20.0)   # the eval at 20 is after the step
+    assert last_mean(evals, 5) == pytest.approx(5.0)     # only two evaluations so far
+    assert last_mean(evals, -1) is None
+
+
+def test_report_rows_have_iqm_last_three_source_and_pairs(tmp_path):
+    root = tmp_path / "runs"
+    finals = {"cody": [500, 600, 700, 800], "pixel-sac": [100, 200, 300, 400]}
+    for method, vals in finals.items():
+        for seed, v in enumerate(vals, 1):
+            write_run(root, "cartpole-swingup", method, seed, [(0, 0), (50, v / 2), (100, v), (150, 3 * v)])
+    src = tmp_path / "src"
+    src.mkdir()
+    (src / "config.json").write_text(json.dumps({"task": "cartpole-balance", "method": "cody", "steps": 12_345,
+                                                 "encoder_update": "separate"}))
+    write_transfer_seed(root / "tr", 1, [(0, 0), (100, 950)], [(0, 0), (100, 50)], src, None)
+    res = make_report(root, [100], tmp_path / "out", paper=False)
+    table = {r["method"]: r for r in rows(res.table_csv)}
+    cody = table["cody"]
+    assert float(cody["iqm"]) == pytest.approx(plain_iqm(finals["cody"]))  # 650: the middle two
+    assert float(cody["last3_mean"]) == pytest.approx(np.mean([(0 + v / 2 + v) / 3 for v in finals["cody"]]))
+    assert cody["source"] == "none" and cody["n_seeds"] == "4"
+    assert table["transfer[frozen cody from cartpole-balance]"]["source"] == \
+        "12345 env steps of cartpole-balance (cody), frozen"
+    md = res.table_md.read_text()
+    assert "| 950 | 950 (one seed: no interval) |" in md
+    pairs = {(r["a"], r["b"]): r for r in rows(res.improvement_csv)}
+    assert float(pairs[("cody", "pixel-sac")]["p_a_above_b"]) == 1.0
+    assert pairs[("transfer[frozen cody from cartpole-balance]", "cody")]["low"] == ""  # one seed
+    assert "| cartpole-swingup | cody | pixel-sac | 100 | 4, 4 | 1.00 [1.00, 1.00] |" in md
+
+
+def test_shipped_transfer_sources():
+    from cody_tools.report import find_runs
+
+    docs = Path(__file__).resolve().parents[1] / "docs" / "results"
+    ckpt = Path(__file__).resolve().parents[1] / "checkpoints"
+    steps = {n: json.loads((ckpt / n / "config.json").read_text())["steps"] // 1000
+             for n in ("cartpole-balance-cody", "walker-walk-cody")}
+    sources = {(r.task, r.method): r.source for r in find_runs(docs / "transfer-cartpole") + find_runs(docs / "transfer-walker")}
+    # cartpole's runs recorded another clone's absolute path: the budget comes from the shipped folder of that name
+    assert sources[("cartpole-swingup", "transfer[frozen cody from cartpole-balance]")] == \
+        f"{steps['cartpole-balance-cody']}K env steps of cartpole-balance (cody), frozen †"
+    assert sources[("walker-run", "transfer[frozen cody from walker-walk]")] == \
+        f"{steps['walker-walk-cody']}K env steps of walker-walk (cody), frozen"
+    assert sources[("cartpole-swingup", "pixel-sac")] == "none"
+
+
+def test_curves_draw_seeds_below_five_and_bands_from_five(tmp_path):
+    from matplotlib.collections import PolyCollection
+    from cody_tools.palette import method_color
+    from cody_tools.report import curves_figure, draws_seeds, find_runs
+
+    assert draws_seeds(2) and draws_seeds(4) and not draws_seeds(5)
+    root = tmp_path / "runs"
+    for seed in (1, 2):
+        write_run(root, "cartpole-swingup", "pixel-sac", seed, [(0, 20), (100, 22 + seed)])
+    for seed in range(1, 6):
+        write_run(root, "cartpole-swingup", "cody", seed, [(0, 20), (100, 40 + seed)])
+    write_transfer_seed(root / "tr", 1, [(0, 20), (100, 47)], [(0, 20), (100, 30)], root / "x" / "cartpole-balance-cody",
+                        None)
+    ax = curves_figure(find_runs(root), "cartpole-swingup").axes[0]
+    by_label = {line.get_label(): line for line in ax.lines}
+    assert by_label["pixel-sac (n=2)"].get_color() == method_color("pixel-sac")
+    assert by_label["cody (n=5)"].get_color() == method_color("cody")
+    frozen = by_label["transfer[frozen cody from cartpole-balance] (n=1)"]
+    assert frozen.get_color() == method_color("cody") and frozen.get_linestyle() == "--"
+    thin = [line for line in ax.lines if line.get_label().startswith("_")]
+    assert by_label["pixel-sac (transfer baseline) (n=1)"].get_linestyle() == "-"
+    # pixel-sac's 2 seeds as thin lines in its colour; cody's 5 seeds as one band; one seed: its line only
+    assert len(thin) == 2 and all(line.get_color() == method_color("pixel-sac") for line in thin)
+    assert len([c for c in ax.collections if isinstance(c, PolyCollection)]) == 1
+    assert "thin lines: seeds" in ax.get_title() and "band: 95% t interval over n seeds" in ax.get_title()
+    assert ax.get_ylim()[1] < 100  # fits the data
+    assert curves_figure(find_runs(root), "cartpole-swingup", paper_range=True).axes[0].get_ylim() == (0, 1000)
