@@ -158,8 +158,8 @@ def test_markov_compares_an_external_encoder_with_the_shipped_cody(exported, tmp
     assert result.exit_code == 0, result.output
     assert "random actions" in result.output  # no policy drives the comparison
     assert "| drq | cartpole-balance | external:drq-style |" in result.output  # named by its file
-    rows = json.loads((out / "markov.json").read_text())
-    assert [r["method"] for r in rows] == ["external:drq-style", "cody"]
+    rows = json.loads((out / "markov.json").read_text())["rows"]
+    assert [r["method"] for r in rows] == ["external:drq-style", "cody", "reference", "reference"]
     assert rows[0]["latent_dim"] == 24 and rows[0]["metrics"]["own_model_error"] is None
     assert rows[1]["metrics"]["own_model_error"] is not None
     result = runner.invoke(app, ["tsne", str(exported), "--episodes", "1", "--points", "60", "--grid", "6x10",

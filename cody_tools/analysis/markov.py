@@ -192,7 +192,8 @@ def _ratio(hist, now):
 
 
 def _self_statistics(fit: _Fitter, z: np.ndarray, rows: np.ndarray, hs: tuple[int, ...]) -> dict[str, Statistic]:
-    """Own-latent prediction error, error ratio and conditional mutual information.
+    """Own-latent prediction error, error ratio and conditional mutual information (the last
+    two for the longest history only: what the tables show).
 
     The CMI is 1/2 log det(Sigma_now) - 1/2 log det(Sigma_hist) of the held-out residuals'
     second moments (units of each dimension's training variance, eigenvalues floored at
@@ -201,9 +202,9 @@ def _self_statistics(fit: _Fitter, z: np.ndarray, rows: np.ndarray, hs: tuple[in
     history regressor keeps the present-only prediction there).
     """
     keep = _varying(z[np.isin(fit.data.episodes, fit.train_eps)])
-    now, hist = fit.history_pair(z, z[rows + 1][:, keep], rows, hs)
+    now, hist = fit.history_pair(z, z[rows + 1][:, keep], rows, hs[-1:])
     out: dict[str, Statistic] = {"self_error": now.normalised}
-    for h in hs:
+    for h in hs[-1:]:
         out[f"self_cmi_h{h}"] = lambda w, n=now, p=hist[h]: 0.5 * (n.logdet(w) - p.logdet(w))
         out[f"self_ratio_h{h}"] = lambda w, n=now, p=hist[h]: _ratio(p.normalised(w), n.normalised(w))
     return out
