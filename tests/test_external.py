@@ -160,7 +160,7 @@ def test_markov_compares_an_external_encoder_with_the_shipped_cody(exported, tmp
     assert "| drq | cartpole-balance | external:drq-style |" in result.output  # named by its file
     rows = json.loads((out / "markov.json").read_text())["rows"]
     assert [r["method"] for r in rows] == ["external:drq-style", "cody", "reference", "reference"]
-    assert rows[0]["latent_dim"] == 24 and rows[0]["metrics"]["own_model_error"] is None
+    assert rows[0]["latent_dim"] == 24 and "own_model_error" not in rows[0]["metrics"]  # no model of its own
     assert rows[1]["metrics"]["own_model_error"] is not None
     result = runner.invoke(app, ["tsne", str(exported), "--episodes", "1", "--points", "60", "--grid", "6x10",
                                  "--perplexity", "10", "--out", str(tmp_path / "tsne")])
@@ -192,7 +192,8 @@ def test_transfer_trains_heads_on_the_frozen_external_encoder(exported, tmp_path
     # the cached latents are the external network's own outputs on those observations
     ext = load_external(exported)
     obs = np.stack([o for o, _ in encoded])
-    np.testing.assert_allclose(np.stack([z for _, z in encoded]), ext.encode(obs), rtol=1e-5, atol=1e-6)
+    # float32 conv in other batch sizes: equal to rounding (1e-6 seen with one thread)
+    np.testing.assert_allclose(np.stack([z for _, z in encoded]), ext.encode(obs), rtol=1e-5, atol=1e-5)
     snap = load_snapshot(run / "snapshot.pt")
     cached = torch.cat(list(snap["replay"]["latent"])).numpy()
     np.testing.assert_array_equal(cached, np.stack([z for _, z in encoded]))

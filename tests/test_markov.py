@@ -359,7 +359,7 @@ def test_cli_markov_compares_checkpoints_on_shared_observations(smoke_run, tmp_p
     assert result.exit_code == 0, result.output
     assert "prediction error" in result.output and "ridge" in result.output
     # two checkpoints compared: random actions, so that neither encoder drives the rollouts
-    assert "rollouts: 15 episodes of random actions" in result.output and "warning" not in result.output
+    assert "rollouts: 15 episodes of random actions" in result.output and "acts on the latents" not in result.output  # no policy warning
     doc = json.loads((out / "markov.json").read_text())
     rows = [r for r in doc["rows"] if r["method"] != "reference"]
     assert len(rows) == 2 and (out / "markov.png").is_file()
@@ -371,7 +371,10 @@ def test_cli_markov_compares_checkpoints_on_shared_observations(smoke_run, tmp_p
         other = rows[1]["metrics"][key]
         assert (fig is None) == (other is None), key
         for field, value in (fig or {}).items():
-            assert other[field] == pytest.approx(value, rel=1e-3, abs=1e-4), (key, field)
+            if value is None:  # split_sd with one split
+                assert other[field] is None, (key, field)
+            else:
+                assert other[field] == pytest.approx(value, rel=1e-3, abs=1e-4), (key, field)
     m = rows[0]["metrics"]
     for key in ["next_state_error", "explained", "history_gain_h1", "history_gain_h4", "self_error", "self_cmi_h4",
                 "self_ratio_h4", "r2_qpos", "r2_qvel", "own_model_error"]:

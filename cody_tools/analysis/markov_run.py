@@ -326,8 +326,9 @@ def markov_png(rows: list[dict[str, Any]], path: Path) -> Path:
             if m is None:
                 continue
             below, above = error_bar(m)
-            ax.bar(j, m["value"], 0.7, yerr=[[below], [above]], capsize=3,
-                   color=method_color(r["method"], j), label=r["name"])
+            repeat = [e["method"] for e in encoders[:j]].count(r["method"])  # a second checkpoint of a method
+            ax.bar(j, m["value"], 0.7, yerr=[[below], [above]], capsize=3, color=method_color(r["method"], j),
+                   hatch=("", "//", "..", "xx")[repeat % 4], edgecolor="white", label=r["name"])
         for r, style in zip([r for r in rows if r["method"] == "reference"], ("--", ":")):
             if key in r["metrics"]:
                 ax.axhline(r["metrics"][key]["value"], color=REFERENCE_COLOR, linestyle=style, linewidth=1,
