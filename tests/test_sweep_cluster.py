@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
+import signal
 import socket
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import pytest
@@ -19,6 +22,33 @@ RAY = str(Path(sys.executable).parent / "ray")
 TINY = ["--episode-length", "80", "--init-steps", "40", "--eval-every", "80", "--eval-episodes", "1",
         "--batch-size", "8", "--replay-capacity", "1000", "--hidden-dim", "32", "--num-filters", "8",
         "--latent-dim", "16", "--no-tensorboard"]
+
+
+def _stop_own_cluster(marks: tuple[str, ...], wait: float = 30.0) -> None:
+    """End the processes of this test's cluster only: those whose command line names its temp
+    dir or its port (a researcher's own Ray on this machine is left alone)."""
+    def own() -> list[int]:
+        pids = []
+        for proc in Path("/proc").iterdir():
+            if not proc.name.isdigit() or int(proc.name) == os.getpid():
+                continue
+            try:
+                cmd = (proc / "cmdline").read_bytes().replace(b"\0", b" ").decode(errors="replace")
+            except OSError:
+                continue
+            if "ray" in cmd and any(m in cmd for m in marks):
+                pids.append(int(proc.name))
+        return pids
+
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        for pid in own():
+            try:
+                os.kill(pid, sig)
+            except OSError:
+                pass
+        deadline = time.monotonic() + wait
+        while own() and time.monotonic() < deadline:
+            time.sleep(0.5)
 
 
 def _free_port() -> int:
@@ -40,7 +70,7 @@ def two_node_cluster():
                        capture_output=True, timeout=120)
         yield f"127.0.0.1:{port}"
     finally:
-        subprocess.run([RAY, "stop", "--force"], capture_output=True, timeout=120)
+        _stop_own_cluster((temp, f":{port}", f"={port}"))
         shutil.rmtree(temp, ignore_errors=True)
 
 
