@@ -7,8 +7,6 @@ early-stops on whole training episodes.
 
 from __future__ import annotations
 
-from typing import Callable
-
 import numpy as np
 
 from ..errors import UsageError
@@ -19,19 +17,6 @@ CV_FOLDS = 5                # grouped folds (by episode) that choose the ridge p
 MLP_EPOCHS, MLP_PATIENCE = 200, 10
 MLP_VALIDATION = 0.2        # share of the training episodes that early-stops the MLP
 _EPS = 1e-12
-
-FitPredict = Callable[[np.ndarray, np.ndarray, np.ndarray, np.ndarray], np.ndarray]
-
-
-def make_regressor(model: str, seed: int) -> FitPredict:
-    """``fit_predict(X_train, Y_train, groups, X_test) -> Y_hat`` for ``ridge`` or ``mlp``.
-
-    Inputs and targets are standardised on the training rows; ``groups`` is the episode of each
-    training row (what the tuning holds out together).
-    """
-    check_model(model)
-    return lambda xtr, ytr, groups, xte: fit_predict_cv(model, seed, xtr, ytr, groups, xte)[0]
-
 
 def check_model(model: str) -> None:
     """Refuse a regressor name outside ``MODELS``."""
