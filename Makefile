@@ -13,9 +13,9 @@ $(VENV)/.installed: pyproject.toml | $(BIN)/python
 	$(BIN)/pip install --quiet --disable-pip-version-check -e .
 	touch $@
 
-# ... plus the test extras
+# ... plus the test extras (and Stable-Baselines3, which tests/test_gym_sb3.py trains)
 $(VENV)/.installed-test: pyproject.toml $(VENV)/.installed
-	$(BIN)/pip install --quiet --disable-pip-version-check -e '.[test]'
+	$(BIN)/pip install --quiet --disable-pip-version-check -e '.[test,sb3]'
 	touch $@
 
 DEMO_RUN := checkpoints/demo-cartpole-swingup-cody

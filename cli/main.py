@@ -9,6 +9,7 @@ import typer
 from .bench_cmd import register as register_bench
 from .browse_cmd import register as register_browse
 from .evaluate_cmd import register as register_evaluate
+from .gym_cmd import register as register_gym
 from .inspect_cmd import register as register_inspect
 from .markov_cmd import register as register_markov
 from .sweep_cmd import register as register_sweep
@@ -29,6 +30,7 @@ register_transfer(app)
 register_browse(app)
 register_inspect(app)
 register_sweep(app)
+register_gym(app)
 
 
 @app.callback()

@@ -261,6 +261,11 @@ class DMCEnv:
         return self._length
 
     @property
+    def control_timestep(self) -> float:
+        """Simulated seconds of one env step (an agent step lasts ``action_repeat`` of them)."""
+        return float(self._env.control_timestep())
+
+    @property
     def physics(self) -> Any:
         """The underlying dm_control physics (read access for diagnostics)."""
         return self._env.physics
