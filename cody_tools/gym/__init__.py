@@ -14,10 +14,11 @@ Rendering goes through MuJoCo: set ``MUJOCO_GL=egl`` (headless) before making an
 from .encoded import EncodedObservation, EncodedVectorObservation, check_fit, resolve_encoder
 from .env import CodyEnv
 from .registry import NAMESPACE, env_id, make, register_tasks, registered_ids, task_of
+from .returns import episode_returns
 
 __all__ = [
-    "NAMESPACE", "CodyEnv", "EncodedObservation", "EncodedVectorObservation", "check_fit", "env_id", "make",
-    "register_tasks", "registered_ids", "resolve_encoder", "task_of",
+    "NAMESPACE", "CodyEnv", "EncodedObservation", "EncodedVectorObservation", "check_fit", "env_id",
+    "episode_returns", "make", "register_tasks", "registered_ids", "resolve_encoder", "task_of",
 ]
 
 register_tasks()
