@@ -321,3 +321,16 @@ def test_cody_gym_errors_exit_2_in_one_line(tmp_path):
     one_line_error(runner.invoke(app, ["gym", SWINGUP, "--encoder", str(tmp_path)]), "no such checkpoint file")
     one_line_error(runner.invoke(app, ["gym", SWINGUP, "--frame-stack", "0"]), "frame_stack must be an integer >= 1")
     one_line_error(runner.invoke(app, ["gym", "--encoder", str(SHIPPED)]), "--encoder needs an env id")
+
+
+@pytest.mark.skipif(not torch.cuda.is_available(), reason="needs a CUDA device")
+def test_latents_are_computed_on_the_device_the_encoder_sits_on(shipped):
+    on_gpu = load_encoder(SHIPPED / "encoder.pt", device="cuda")
+    raw = RawObservations(gymnasium.make(SWINGUP, episode_length=16))
+    env = cg.EncodedObservation(raw, on_gpu)
+    try:
+        z, _ = env.reset(seed=0)
+        assert next(env.encoder.encoder.parameters()).device.type == "cuda" and isinstance(z, np.ndarray)
+        np.testing.assert_allclose(z, shipped.encode(raw.seen[0][None])[0], rtol=0, atol=1e-4)
+    finally:
+        env.close()
