@@ -9,7 +9,7 @@ from __future__ import annotations
 import os
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -17,7 +17,7 @@ from torch import nn
 
 from .errors import CheckpointError
 from .fileio import atomic_write
-from .networks import ActionEncoder, Actor, TransitionModel, make_encoder
+from .networks import ActionEncoder, Actor, PixelEncoder, TransitionModel, make_encoder
 
 FORMAT_VERSION = 1
 ENCODER_FORMAT = "cody_tools.encoder"
@@ -84,17 +84,30 @@ def checkpoint_format(path: str | os.PathLike) -> str:
 
 
 # encoder
+# encoder types a checkpoint holds the weights of (networks.make_encoder builds them)
+STORED_TYPES = ("pixel", "identity")
+
+
 def encoder_arch(encoder: nn.Module) -> dict[str, Any]:
-    """Plain description from which ``build_encoder`` rebuilds the module."""
-    if encoder.__class__.__name__ == "AdaptedEncoder":  # an external network: named, not stored
-        return {"type": "external", "obs_shape": list(encoder.obs_shape), "latent_dim": int(encoder.latent_dim),
-                "sidecar": str(encoder.sidecar), "digest": encoder.digest}
-    pixels = encoder.__class__.__name__ == "PixelEncoder"
+    """Plain description from which ``build_encoder`` rebuilds the module.
+
+    An encoder that lives in a file of its own says what a checkpoint records of it with
+    ``checkpoint_arch()`` (a reference, whose type is not one of ``STORED_TYPES``).
+    """
+    named = getattr(encoder, "checkpoint_arch", None)
+    if callable(named):
+        return named()
+    pixels = isinstance(encoder, PixelEncoder)
     arch = {"type": "pixel" if pixels else "identity", "obs_shape": list(encoder.obs_shape),
             "latent_dim": int(encoder.latent_dim)}
     if pixels:
         arch["num_filters"] = int(encoder.convs[0].out_channels)
     return arch
+
+
+def stores_weights(encoder: nn.Module) -> bool:
+    """Whether a checkpoint holds ``encoder``'s weights (False: it names a file of its own)."""
+    return encoder_arch(encoder)["type"] in STORED_TYPES
 
 
 def build_encoder(arch: dict[str, Any]) -> nn.Module:
@@ -194,15 +207,16 @@ def load_dynamics(path: str | os.PathLike, device: str | torch.device = "cpu") -
 def save_policy(path: str | os.PathLike, encoder: nn.Module, actor: Actor, meta: dict[str, Any]) -> None:
     """Write policy.pt: the encoder and actor needed to act, plus metadata.
 
-    An external encoder's weights stay in its own file: policy.pt names it and its digest.
+    An encoder that lives in its own file (``stores_weights`` False) stays there: policy.pt
+    records its ``checkpoint_arch`` (for an external encoder, its sidecar and digest).
     """
     arch = encoder_arch(encoder)
     data = _header(POLICY_FORMAT, {**meta, "obs_shape": arch["obs_shape"], "arch": arch,
                                    "action_dim": int(actor.net[-1].out_features // 2),
                                    "hidden_dim": int(actor.net[0].out_features),
                                    "log_std_bounds": [actor.log_std_min, actor.log_std_max]})
-    data["encoder"] = {} if arch["type"] == "external" else \
-        {k: v.detach().cpu() for k, v in encoder.state_dict().items()}
+    data["encoder"] = {k: v.detach().cpu() for k, v in encoder.state_dict().items()} \
+        if arch["type"] in STORED_TYPES else {}
     data["actor"] = {k: v.detach().cpu() for k, v in actor.state_dict().items()}
     atomic_save(data, path)
 
@@ -223,35 +237,35 @@ class LoadedPolicy:
         return (mean if deterministic else sample)[0].cpu().numpy()
 
 
-def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu") -> LoadedPolicy:
-    """Load policy.pt safely. Raises CheckpointError like ``load_encoder``."""
+Referenced = Callable[[dict[str, Any], Path], nn.Module]
+
+
+def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu",
+                referenced: Referenced | None = None) -> LoadedPolicy:
+    """Load policy.pt safely. Raises CheckpointError like ``load_encoder``.
+
+    ``referenced(arch, path)`` builds an encoder the file names instead of holding
+    (``cody_tools.encoders.load_policy`` passes the one that opens and checks it).
+    """
     data = read_checkpoint(path, POLICY_FORMAT)
+    arch = data.get("arch", {})
+    if arch.get("type") not in STORED_TYPES and referenced is None:
+        raise CheckpointError(f"{path}: its encoder lives in another file ({arch.get('sidecar', arch.get('type'))}); "
+                              "load it with cody_tools.encoders.load_policy")
     try:
-        if data["arch"]["type"] == "external":
-            encoder = _policy_external_encoder(path, data["arch"])
-        else:
-            encoder = build_encoder(data["arch"])
+        if arch["type"] in STORED_TYPES:
+            encoder = build_encoder(arch)
             encoder.load_state_dict(data["encoder"])
+        else:
+            encoder = referenced(arch, Path(path))
         lo, hi = data["log_std_bounds"]
-        actor = Actor(data["arch"]["latent_dim"], data["action_dim"], data["hidden_dim"], lo, hi)
+        actor = Actor(arch["latent_dim"], data["action_dim"], data["hidden_dim"], lo, hi)
         actor.load_state_dict(data["actor"])
     except (KeyError, RuntimeError, TypeError) as exc:
         raise CheckpointError(f"{path}: policy weights do not match its architecture ({exc})") from None
     dev = torch.device(device)
     meta = {k: v for k, v in data.items() if k not in ("encoder", "actor")}
     return LoadedPolicy(encoder.to(dev).eval(), actor.to(dev).eval(), meta, dev)
-
-
-def _policy_external_encoder(path: str | os.PathLike, arch: dict[str, Any]) -> nn.Module:
-    """The external encoder a policy acts through, checked to be the file it was trained on."""
-    from .external import external_digest, load_external  # external imports this module
-
-    side = Path(arch["sidecar"])
-    if not side.is_file():
-        raise CheckpointError(f"{path}: acts through the external encoder {side}, which is missing")
-    if external_digest(side) != arch["digest"]:
-        raise CheckpointError(f"{path}: the external encoder {side} changed since this policy was trained on it")
-    return load_external(side).training_module()
 
 
 # snapshot

@@ -100,6 +100,36 @@ def _unknown_task_message(name: str) -> str:
     return f"unknown task '{name}'{hint} known tasks: {', '.join(sorted(TASKS))}"
 
 
+# the MuJoCo camera cody's observations come from (make_env's default)
+CODY_CAMERA = 0
+OBS_INPUTS = ("uint8", "float01")      # uint8 in 0..255, or float32 in 0..1
+CHANNEL_ORDERS = ("rgb", "bgr")
+
+
+@dataclass(frozen=True)
+class ObservationSpec:
+    """What an encoder takes: stacked RGB frames of one camera, in one input convention.
+
+    Attributes:
+        frame_stack: frames per observation, stacked along channels (3 per frame).
+        image_size: side of the square frames in pixels (0: not pixels, a state vector).
+        input: ``uint8`` (0..255) or ``float01`` (float32, 0..1).
+        channel_order: ``rgb`` or ``bgr`` within each frame.
+        camera: the MuJoCo camera id of the frames.
+    """
+
+    frame_stack: int
+    image_size: int
+    input: str = "uint8"
+    channel_order: str = "rgb"
+    camera: int = CODY_CAMERA
+
+    @property
+    def obs_shape(self) -> tuple[int, int, int]:
+        """(3 * frame_stack, image_size, image_size): one observation."""
+        return 3 * self.frame_stack, self.image_size, self.image_size
+
+
 @dataclass
 class Step:
     """What the environment returns after a reset or an agent step.

@@ -1,19 +1,31 @@
-"""Encoders from other codebases: a TorchScript file of the network plus a JSON sidecar.
+"""Encoders from other codebases: a network file plus a JSON sidecar, in one of two formats.
 
 A researcher exports their own encoder (DrQ-v2, CURL, SAC-AE, ...) once with
-``export_encoder``; the analysis tools then load it like a cody checkpoint. Loading never
-imports user code and never unpickles objects: the network is a TorchScript archive (its code
-is TorchScript, its tensors are tensors), the sidecar is JSON. The sidecar says what the
-encoder expects, and ``ExternalEncoder.encode`` adapts cody's observations to it (frame stack,
-image size, channel order, dtype and scaling).
+``export_encoder``; every command then takes it through ``cody_tools.encoders`` like a cody
+checkpoint. Two network formats, one sidecar:
+
+- ``export`` (recommended): ``NAME.pt2``, a ``torch.export`` program saved with
+  ``torch.export.save``. ``torch.export.load`` may unpickle parts of an archive, so
+  ``read_program`` first checks the archive's members, payload configs and graph (see there)
+  and loads the bytes it checked, from memory.
+- ``torchscript``: ``NAME.pt``, ``torch.jit.trace`` saved with ``torch.jit.save`` (deprecated
+  upstream since torch 2.13, still loadable). The archive holds TorchScript code and tensors.
+
+The sidecar says what the encoder expects, and ``adapt_obs`` turns cody's observations into
+that (frame stack, image size, channel order, dtype and scaling). The two sources here
+implement ``cody_tools.encoders.EncoderSource``; that module's registry picks between them.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import os
+import re
 import warnings
+import zipfile
 from dataclasses import asdict, dataclass, fields
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -21,17 +33,15 @@ import numpy as np
 import torch
 from torch import nn
 
-from .checkpoints import load_encoder
-from .envs import get_task
+from .envs import CHANNEL_ORDERS, CODY_CAMERA, OBS_INPUTS, ObservationSpec, get_task
 from .errors import CheckpointError, UsageError
-from .fileio import atomic_write, atomic_write_text, file_digest
-from .runs import encoder_file
+from .fileio import atomic_write, atomic_write_bytes, atomic_write_text, file_digest
 
 FORMAT = "cody_tools.external_encoder"
-FORMAT_VERSION = 1
-INPUTS = ("uint8", "float01")        # uint8 in 0..255, or float32 in 0..1
-CHANNEL_ORDERS = ("rgb", "bgr")
-CODY_CAMERA = 0                      # the camera cody's observations come from (envs.py)
+# 1: TorchScript (no "network" field); 2: the "network" field names the format (torchscript, export)
+FORMAT_VERSION = 2
+NETWORKS = {"torchscript": ".pt", "export": ".pt2"}   # network format -> file suffix
+INPUTS = OBS_INPUTS
 
 
 @dataclass(frozen=True)
@@ -39,7 +49,7 @@ class ExternalSpec:
     """What an external encoder expects and gives, as its sidecar states it.
 
     Attributes:
-        name: a short label (tables, legends).
+        name: a short label (legends).
         task: the task it was trained on, e.g. ``cartpole-swingup``.
         frame_stack: frames per observation, stacked along channels (3 per frame).
         image_size: side of the square frames in pixels.
@@ -74,33 +84,90 @@ class ExternalSpec:
                              f"got {self.channel_order!r}")
 
     @property
+    def observation(self) -> ObservationSpec:
+        """The observations it takes."""
+        return ObservationSpec(self.frame_stack, self.image_size, self.input, self.channel_order, self.camera)
+
+    @property
     def obs_shape(self) -> tuple[int, int, int]:
         """(3 * frame_stack, image_size, image_size): the input of one observation."""
-        return 3 * self.frame_stack, self.image_size, self.image_size
+        return self.observation.obs_shape
 
 
+# the sidecar ------------------------------------------------------------------------------------
 def sidecar_of(path: str | os.PathLike) -> Path:
-    """The sidecar of a network file: ``enc.pt`` -> ``enc.json`` (a .json path is its own)."""
+    """The sidecar of a network file: ``enc.pt`` / ``enc.pt2`` -> ``enc.json`` (a .json is its own)."""
     path = Path(path)
     return path if path.suffix == ".json" else path.with_suffix(".json")
 
 
-def is_external(path: str | os.PathLike) -> bool:
-    """Whether ``path`` names an external encoder: its sidecar exists and says so."""
+def read_sidecar(path: str | os.PathLike) -> dict[str, Any] | None:
+    """The JSON of ``path``'s sidecar when it exists and is an external-encoder sidecar, else None."""
     side = sidecar_of(path)
     if not side.is_file():
-        return False
+        return None
     try:
-        return json.loads(side.read_text()).get("format") == FORMAT
-    except (ValueError, AttributeError, UnicodeDecodeError):
-        return False
+        data = json.loads(side.read_text())
+    except (OSError, ValueError, UnicodeDecodeError):
+        return None
+    return data if isinstance(data, dict) and data.get("format") == FORMAT else None
 
 
-def checkpoint_name(path: str | os.PathLike) -> str:
-    """A short name for tables and titles: an external encoder's file stem (``drq`` for
-    ``drq.json``), a cody checkpoint's run folder (``cartpole-balance-cody``)."""
-    path = Path(path)
-    return path.stem if is_external(path) else path.parent.name
+def network_format(sidecar: dict[str, Any]) -> str:
+    """The network format a sidecar names (version 1 sidecars name none: TorchScript)."""
+    return str(sidecar.get("network", "torchscript"))
+
+
+def read_spec(path: str | os.PathLike, data: dict[str, Any] | None = None) -> tuple[ExternalSpec, Path]:
+    """The sidecar's spec and the network file it names (``data``: the sidecar's JSON, if read).
+
+    Raises:
+        CheckpointError: an unreadable sidecar, a newer format, a missing network file, or a bad field.
+    """
+    side = sidecar_of(path)
+    if data is None:
+        try:
+            data = json.loads(side.read_text())
+        except (OSError, ValueError) as exc:
+            raise CheckpointError(f"{side}: not a readable external-encoder sidecar ({exc})") from None
+    if data.get("format") != FORMAT:
+        raise CheckpointError(f"{side}: not an external-encoder sidecar (format {data.get('format')!r})")
+    if int(data.get("format_version", 0)) > FORMAT_VERSION:
+        raise CheckpointError(f"{side}: format version {data['format_version']} is newer than this cody_tools reads")
+    fmt = network_format(data)
+    if fmt not in NETWORKS:
+        raise CheckpointError(f"{side}: network {fmt!r} is not one of {', '.join(NETWORKS)}")
+    net = side.parent / str(data.get("file", side.with_suffix(NETWORKS[fmt]).name))
+    if not net.is_file():
+        raise CheckpointError(f"{side}: its network file {net} does not exist (export writes both; copy both)")
+    try:
+        spec = ExternalSpec(**{f.name: data[f.name] for f in fields(ExternalSpec) if f.name in data})
+        spec.validate()
+    except (TypeError, UsageError) as exc:
+        raise CheckpointError(f"{side}: {exc}") from None
+    return spec, net
+
+
+def external_digest(path: str | os.PathLike) -> str:
+    """Digest of an external encoder: its sidecar (how inputs are adapted) and the network it names."""
+    return file_digest(sidecar_of(path)) + file_digest(read_spec(path)[1])
+
+
+# observations -----------------------------------------------------------------------------------
+def adapt_obs(obs: torch.Tensor, spec: ObservationSpec | ExternalSpec, where: str | os.PathLike) -> torch.Tensor:
+    """cody observations (N, 3k, H, W) uint8 RGB -> ``spec``'s input: the newest ``frame_stack``
+    frames, resized to ``image_size``, channels reordered, dtype and scaling as declared."""
+    k, size = spec.frame_stack, spec.image_size
+    if obs.shape[1] % 3 or obs.shape[1] // 3 < k:
+        raise UsageError(f"{where}: needs {k} stacked frames, the observations hold {obs.shape[1] // 3}")
+    x = obs[:, obs.shape[1] - 3 * k:]                      # the newest k frames
+    if spec.channel_order == "bgr":
+        x = x.reshape(len(x), k, 3, *x.shape[2:]).flip(2).reshape(x.shape)
+    if tuple(x.shape[2:]) != (size, size):
+        x = torch.nn.functional.interpolate(x.float(), size=(size, size), mode="bilinear",
+                                            align_corners=False, antialias=True)
+        x = x.round().clamp(0, 255).to(torch.uint8)
+    return x.float() / 255.0 if spec.input == "float01" else x.to(torch.uint8)
 
 
 def _example(spec: ExternalSpec, n: int = 2) -> torch.Tensor:
@@ -117,28 +184,356 @@ def _check_output(out: Any, spec: ExternalSpec, n: int, where: str) -> None:
                               f"{spec.obs_shape}, its sidecar says ({n}, {spec.latent_dim})")
 
 
+class AdaptedEncoder(nn.Module):
+    """An external network behind its input adapter: cody observations in, latents out.
+
+    What the trainer holds in place of a ``PixelEncoder`` when a transfer runs on an external
+    encoder; it is always frozen (no gradient, eval mode). A checkpoint names it rather than
+    stores it (``checkpoint_arch``: its sidecar and digest), so a policy trained on it can find
+    and check it again.
+    """
+
+    def __init__(self, module: nn.Module, spec: ExternalSpec, sidecar: Path, digest: str) -> None:
+        super().__init__()
+        self.net = module.eval()
+        for param in self.net.parameters():  # ScriptModules lack requires_grad_
+            param.requires_grad_(False)
+        self.spec = spec
+        self.sidecar = Path(sidecar).resolve()
+        self.digest = digest
+        self.obs_shape = spec.obs_shape
+        self.latent_dim = spec.latent_dim
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.net(adapt_obs(obs, self.spec, self.sidecar)).float()
+
+    def checkpoint_arch(self) -> dict[str, Any]:
+        """What policy.pt records of it: a reference to its files, not its weights."""
+        return {"type": "external", "obs_shape": list(self.obs_shape), "latent_dim": int(self.latent_dim),
+                "sidecar": str(self.sidecar), "digest": self.digest}
+
+
+# the two sources ----------------------------------------------------------------------------------
+class SidecarSource:
+    """An external encoder, loaded and checked: an ``EncoderSource`` (see cody_tools.encoders).
+
+    ``encode`` takes cody's observations (uint8, (N, 3k, H, W), RGB) and adapts them: the
+    newest ``frame_stack`` frames, resized to ``image_size``, channels reordered, scaled.
+    Subclasses say how the network file is read.
+    """
+
+    kind = ""
+    label = ""
+    pixels = True        # it encodes frames
+    adapts = True        # it takes cody's frames at any size and at least its frame stack
+    trainable = False    # frozen only: its weights are not cody's to fine-tune
+
+    def __init__(self, path: str | os.PathLike, sidecar: dict[str, Any] | None = None) -> None:
+        self.path = sidecar_of(path)            # the sidecar
+        self.sidecar_spec, self.network = read_spec(self.path, sidecar)
+        s = self.sidecar_spec
+        self.spec = s.observation
+        self.task = get_task(s.task).name
+        self.latent_dim = s.latent_dim
+        self.name = self.path.stem              # tables: the file's stem (drq for drq.json)
+        self.title = f"{s.name} (external)"     # legends and the browser's dropdown
+        self.device = torch.device("cpu")
+        self.encoder = self._checked(self._load_network(self.network))
+        task = get_task(s.task)
+        self.meta: dict[str, Any] = {
+            "task": task.name, "method": f"external:{s.name}", "env_step": None,
+            "latent_dim": s.latent_dim, "obs_shape": list(s.obs_shape),
+            "config": {"frame_stack": s.frame_stack, "image_size": s.image_size,
+                       "action_repeat": task.action_repeat, "episode_length": 1000},
+        }
+
+    def _load_network(self, net: Path) -> nn.Module:
+        raise NotImplementedError
+
+    def _checked(self, module: nn.Module) -> nn.Module:
+        """``module`` in eval mode, once run on a batch of the declared shape and its output checked."""
+        module.eval()
+        spec = self.sidecar_spec
+        with torch.no_grad():
+            try:
+                out = module(_example(spec))
+            except Exception as exc:  # noqa: BLE001
+                raise CheckpointError(f"{self.network}: the encoder fails on input of shape (2, "
+                                      f"{', '.join(map(str, spec.obs_shape))}) {spec.input}: "
+                                      f"{str(exc).splitlines()[0][:160]}") from None
+        _check_output(out, spec, 2, str(self.network))
+        return module
+
+    @cached_property
+    def digest(self) -> str:
+        """Its sidecar's digest and its network's: both decide the latents."""
+        return file_digest(self.path) + file_digest(self.network)
+
+    def adapt(self, obs: torch.Tensor) -> torch.Tensor:
+        """cody observations (N, 3k, H, W) uint8 -> the encoder's input convention."""
+        return adapt_obs(obs, self.spec, self.path)
+
+    @torch.no_grad()
+    def encode(self, obs: np.ndarray | torch.Tensor, batch_size: int = 256) -> np.ndarray:
+        """Latents of stacked cody observations: (N, 3k, H, W) uint8 -> float32 (N, latent_dim)."""
+        obs_t = torch.as_tensor(obs)
+        if obs_t.ndim != 4:
+            raise ValueError(f"expected observations of shape (N, 3k, H, W), got {tuple(obs_t.shape)}")
+        out = [self.encoder(self.adapt(obs_t[i:i + batch_size])).float()
+               for i in range(0, obs_t.shape[0], batch_size)]
+        if not out:
+            return np.zeros((0, self.latent_dim), dtype=np.float32)
+        return torch.cat(out).numpy()
+
+    def training_module(self) -> AdaptedEncoder:
+        """The network with its input adapter as one frozen module, for training heads on it."""
+        return AdaptedEncoder(self.encoder, self.sidecar_spec, self.path, self.digest)
+
+    def dynamics(self) -> None:
+        """An external encoder brings no transition model."""
+        return None
+
+    def describe(self) -> list[tuple[str, str]]:
+        """(field, value) lines for `cody inspect`."""
+        s = self.sidecar_spec
+        observation = (f"{' x '.join(map(str, s.obs_shape))} "
+                       f"{'uint8 0-255' if s.input == 'uint8' else 'float32 0-1'}, {s.frame_stack} stacked RGB frames")
+        return [("kind", f"external encoder ({self.label} + JSON sidecar)"), ("name", s.name), ("task", s.task),
+                ("observation", observation), ("channel order", s.channel_order), ("camera", str(s.camera)),
+                ("latent size", str(s.latent_dim)), ("source", s.source or "(not given)"),
+                ("files", f"{self.path}, {self.network}")]
+
+
+class TorchScriptSource(SidecarSource):
+    """NAME.pt (``torch.jit.save``) + NAME.json. TorchScript is deprecated upstream (torch 2.13)."""
+
+    kind = "torchscript"
+    label = "TorchScript"
+
+    def _load_network(self, net: Path) -> nn.Module:
+        try:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore")
+                return torch.jit.load(str(net), map_location="cpu")
+        except Exception:  # noqa: BLE001 - any failure means the same thing to the user
+            raise CheckpointError(f"{net}: not a TorchScript file (export it with "
+                                  "cody_tools.external.export_encoder, or torch.jit.save)") from None
+
+
+class ProgramModule(nn.Module):
+    """An exported program's module. Its graph was captured in eval mode and has no train/eval
+    switch (torch refuses ``eval()`` on it), so this wrapper keeps the flag and passes none down."""
+
+    def __init__(self, program: torch.export.ExportedProgram) -> None:
+        super().__init__()
+        self.program = program.module()
+
+    def forward(self, obs: torch.Tensor) -> torch.Tensor:
+        return self.program(obs)
+
+    def train(self, mode: bool = True) -> "ProgramModule":
+        self.training = mode
+        return self
+
+
+class ExportSource(SidecarSource):
+    """NAME.pt2 (``torch.export.save``) + NAME.json, read by ``read_program``."""
+
+    kind = "export"
+    label = "torch.export"
+
+    def _load_network(self, net: Path) -> nn.Module:
+        return ProgramModule(read_program(net))
+
+
+SOURCES = {cls.kind: cls for cls in (TorchScriptSource, ExportSource)}
+
+
+def load_external(path: str | os.PathLike) -> SidecarSource:
+    """Load an external encoder from its sidecar or its network file, and check it.
+
+    Raises:
+        CheckpointError: see ``read_spec``; a network file its format cannot read; an output
+            whose shape disagrees with the sidecar.
+    """
+    data = read_sidecar(path)
+    if data is None:
+        read_spec(path)  # raises the reason
+    return SOURCES[network_format(data)](path, data)
+
+
+# reading a .pt2 without unpickling ------------------------------------------------------------------
+# members of a torch.export.save archive (below its root folder) that hold JSON or raw tensor bytes
+_PT2_MEMBER = re.compile(r"archive_format|archive_version|byteorder|\.data/version|\.data/serialization_id"
+                         r"|models/model\.json|data/weights/model_weights_config\.json|data/weights/weight_\d+"
+                         r"|data/constants/model_constants_config\.json|data/constants/tensor_\d+"
+                         r"|data/sample_inputs/model\.pt|extra/[\w.-]+")
+_PAYLOADS = (("data/weights/model_weights_config.json", "weight_"),
+             ("data/constants/model_constants_config.json", "tensor_"))
+# graph targets: registered operators (torch.ops.aten.conv2d.default, ...) and operator.getitem
+_TARGET = re.compile(r"torch\.ops\.\w+\.\w+(\.\w+)?|_operator\.getitem")
+# symbolic shapes are parsed by sympy (which evaluates): symbols, numbers, arithmetic, these names
+_SYMPY_NAMES = {"Symbol", "Integer", "positive", "integer", "nonnegative", "real", "True", "False", "oo",
+                "Max", "Min", "Mod", "FloorDiv", "CeilToInt", "FloorToInt", "TruncToInt", "CleanDiv",
+                "IntTrueDiv", "PythonMod", "Abs", "Eq", "Ne", "Lt", "Le", "Gt", "Ge", "And", "Or", "Not"}
+_SYMPY_CHARS = re.compile(r"[\w\s+\-*/%(),=.<>!']*")
+
+
+def _refuse(path: Path, why: str) -> CheckpointError:
+    return CheckpointError(f"{path}: refused to load: {why}; cody_tools reads .pt2 files of plain tensors "
+                           "and ATen operators (write them with export_encoder(..., format='export'))")
+
+
+def _safe_expr(text: str) -> bool:
+    if not _SYMPY_CHARS.fullmatch(text):
+        return False
+    stripped = re.sub(r"'[a-z]\d+'", "", text)
+    if "'" in stripped:
+        return False
+    names = re.findall(r"[A-Za-z_]\w*", stripped)
+    return all(n in _SYMPY_NAMES or re.fullmatch(r"[a-z]\d+", n) for n in names)
+
+
+def _check_graph(path: Path, model: dict[str, Any]) -> None:
+    """Refuse a serialized program with guard code (run as Python), a call target that is not
+    a registered operator, or a symbolic expression that is not plain arithmetic."""
+    if model.get("guards_code"):
+        raise _refuse(path, "it holds guard code, which torch would run as Python")
+    exprs = list(model.get("range_constraints", {}))
+
+    def walk(node: Any) -> None:
+        if isinstance(node, dict):
+            for key, value in node.items():
+                if key == "target" and isinstance(value, str) and not _TARGET.fullmatch(value):
+                    raise _refuse(path, f"its graph calls {value[:80]!r}, not a registered operator")
+                if key == "expr_str" and isinstance(value, str):
+                    exprs.append(value)
+                walk(value)
+        elif isinstance(node, list):
+            for value in node:
+                walk(value)
+
+    walk(model.get("graph_module", {}))
+    bad = next((e for e in exprs if not _safe_expr(str(e))), None)
+    if bad is not None:
+        raise _refuse(path, f"its shape expression {str(bad)[:80]!r} is not plain arithmetic")
+
+
+def read_program(path: str | os.PathLike) -> torch.export.ExportedProgram:
+    """Load a ``torch.export.save`` archive without unpickling anything.
+
+    ``torch.export.load`` unpickles where an archive asks it to: payloads marked
+    ``use_pickle``, custom and opaque objects, legacy weight files, example inputs that the
+    safe unpickler refuses (it falls back to the full one), and it runs guard code and
+    resolves graph targets as Python attributes. So the file is read into memory once and
+    checked there: every member is one of a plain archive's (JSON, raw tensor bytes), no payload
+    is pickled, the example inputs load with ``weights_only=True``, and the graph holds no guard
+    code, calls only registered operators and has plain shape expressions. Those same bytes are
+    then handed to ``torch.export.load``: it finds nothing to unpickle.
+
+    Raises:
+        CheckpointError: one line naming what was refused, or a file that is no archive.
+    """
+    path = Path(path)
+    data = path.read_bytes()
+    try:
+        archive = zipfile.ZipFile(io.BytesIO(data))
+        names = archive.namelist()
+    except zipfile.BadZipFile:
+        raise CheckpointError(f"{path}: not a torch.export archive (export it with "
+                              "cody_tools.external.export_encoder(..., format='export'), or torch.export.save)") from None
+    roots = {n.split("/", 1)[0] for n in names}
+    if len(roots) != 1 or any("/" not in n for n in names):
+        raise _refuse(path, "its members do not share one root folder, as torch.export.save writes them")
+    root = roots.pop() + "/"
+    members = {n[len(root):]: n for n in names if not n.endswith("/")}
+    unknown = sorted(m for m in members if not _PT2_MEMBER.fullmatch(m))
+    if unknown:
+        raise _refuse(path, f"it holds {unknown[0]!r}, which could run code (pickled objects, compiled kernels)")
+    for needed in ("archive_version", "models/model.json", "data/weights/model_weights_config.json"):
+        if needed not in members:
+            raise _refuse(path, f"it lacks {needed!r}")
+
+    def parsed(member: str) -> dict[str, Any]:
+        try:
+            value = json.loads(archive.read(members[member]))
+        except ValueError as exc:
+            raise _refuse(path, f"its {member} does not parse ({str(exc)[:80]})") from None
+        if not isinstance(value, dict):
+            raise _refuse(path, f"its {member} is not a JSON object")
+        return value
+
+    for config, prefix in _PAYLOADS:
+        entries = parsed(config).get("config", {}) if config in members else {}
+        for fqn, entry in entries.items():
+            if not isinstance(entry, dict) or entry.get("use_pickle") or \
+                    not re.fullmatch(rf"{prefix}\d+", str(entry.get("path_name"))):
+                raise _refuse(path, f"its tensor {fqn!r} is stored as a pickle")
+    model = parsed("models/model.json")
+    _check_graph(path, model)
+    sample = archive.read(members["data/sample_inputs/model.pt"]) if "data/sample_inputs/model.pt" in members else b""
+    if sample:
+        try:
+            torch.load(io.BytesIO(sample), map_location="cpu", weights_only=True)
+        except Exception:  # noqa: BLE001 - torch would retry with the full unpickler
+            raise _refuse(path, "its example inputs hold pickled objects") from None
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return torch.export.load(io.BytesIO(data))
+    except Exception as exc:  # noqa: BLE001
+        raise CheckpointError(f"{path}: torch.export cannot load it ({str(exc).splitlines()[0][:160]})") from None
+
+
+# writing ----------------------------------------------------------------------------------------
+def _write_program(module: nn.Module, x: torch.Tensor, path: Path) -> None:
+    """``torch.export`` ``module`` with a dynamic batch size and save it, without example inputs."""
+    batch = torch.export.Dim("batch", min=1)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            program = torch.export.export(module, (x,), dynamic_shapes=({0: batch},), strict=False)
+    except Exception as exc:  # noqa: BLE001
+        raise UsageError(f"export_encoder: torch.export cannot capture the module "
+                         f"({str(exc).strip().splitlines()[0][:160]}); format='torchscript' traces it instead") from None
+    program._example_inputs = None  # nothing to unpickle on loading; the sidecar states the input
+    buf = io.BytesIO()
+    torch.export.save(program, buf)
+    atomic_write_bytes(path, buf.getvalue())
+
+
 def export_encoder(module: nn.Module, example_obs: torch.Tensor | np.ndarray, meta: dict[str, Any],
-                   path: str | os.PathLike) -> Path:
-    """Write ``module`` as a TorchScript file at ``path`` and its sidecar beside it.
+                   path: str | os.PathLike, format: str | None = None) -> Path:
+    """Write ``module`` as a network file at ``path`` and its sidecar beside it.
 
     Args:
         module: the encoder; it maps a batch (N, 3 * frame_stack, H, W) in the input convention
-            of ``meta`` to latents (N, latent_dim). It is traced in eval mode.
+            of ``meta`` to latents (N, latent_dim). It is captured in eval mode.
         example_obs: a batch of at least 2 observations in that convention (tracing input).
         meta: the ``ExternalSpec`` fields (name, task, frame_stack, image_size, latent_dim, and
             optionally input, channel_order, camera, source).
-        path: where the network goes, ending in ``.pt``; the sidecar is ``path`` with ``.json``.
+        path: where the network goes: ``.pt2`` for ``export``, ``.pt`` for ``torchscript``; the
+            sidecar is ``path`` with ``.json``.
+        format: ``export`` (``torch.export``, recommended) or ``torchscript`` (``torch.jit.trace``,
+            deprecated upstream); None: the one ``path``'s suffix names.
 
     Returns:
-        The sidecar's path (what the tools take; the .pt path works too).
+        The sidecar's path (what the tools take; the network's path works too).
 
     Raises:
-        UsageError: a bad meta field, a path not ending in .pt, or an example that does not fit.
+        UsageError: a bad meta field, format or suffix, an example that does not fit, or a
+            module torch.export cannot capture.
         CheckpointError: the module's output disagrees with ``latent_dim``.
     """
     path = Path(path)
-    if path.suffix != ".pt":
-        raise UsageError(f"external encoder path must end in .pt, got {path}")
+    by_suffix = {suffix: name for name, suffix in NETWORKS.items()}
+    fmt = format if format is not None else by_suffix.get(path.suffix)
+    if fmt not in NETWORKS:
+        raise UsageError(f"export_encoder format must be one of {', '.join(NETWORKS)}, got {format!r}"
+                         if format is not None else
+                         f"external encoder path must end in .pt2 (export) or .pt (torchscript), got {path}")
+    if path.suffix != NETWORKS[fmt]:
+        raise UsageError(f"format {fmt}: the network's path must end in {NETWORKS[fmt]}, got {path}")
     unknown = set(meta) - {f.name for f in fields(ExternalSpec)}
     if unknown:
         raise UsageError(f"unknown sidecar field(s) {', '.join(sorted(unknown))}; "
@@ -151,168 +546,16 @@ def export_encoder(module: nn.Module, example_obs: torch.Tensor | np.ndarray, me
     module = module.eval()
     with torch.no_grad():
         _check_output(module(x), spec, len(x), "export_encoder")
-        with warnings.catch_warnings():  # TorchScript is deprecated upstream, still loadable everywhere
-            warnings.simplefilter("ignore")
-            traced = torch.jit.trace(module, x)
-            atomic_write(path, lambda tmp: torch.jit.save(traced, str(tmp)))
-    side = {"format": FORMAT, "format_version": FORMAT_VERSION, "file": path.name, **asdict(spec)}
-    return atomic_write_text(sidecar_of(path), json.dumps(side, indent=2) + "\n")
-
-
-def adapt_obs(obs: torch.Tensor, spec: ExternalSpec, where: str | os.PathLike) -> torch.Tensor:
-    """cody observations (N, 3k, H, W) uint8 RGB -> ``spec``'s input: the newest ``frame_stack``
-    frames, resized to ``image_size``, channels reordered, dtype and scaling as declared."""
-    k, size = spec.frame_stack, spec.image_size
-    if obs.shape[1] % 3 or obs.shape[1] // 3 < k:
-        raise UsageError(f"{where}: needs {k} stacked frames, the observations hold {obs.shape[1] // 3}")
-    x = obs[:, obs.shape[1] - 3 * k:]                      # the newest k frames
-    if spec.channel_order == "bgr":
-        x = x.reshape(len(x), k, 3, *x.shape[2:]).flip(2).reshape(x.shape)
-    if tuple(x.shape[2:]) != (size, size):
-        x = torch.nn.functional.interpolate(x.float(), size=(size, size), mode="bilinear",
-                                            align_corners=False, antialias=True)
-        x = x.round().clamp(0, 255).to(torch.uint8)
-    return x.float() / 255.0 if spec.input == "float01" else x.to(torch.uint8)
-
-
-class AdaptedEncoder(nn.Module):
-    """An external network behind its input adapter: cody observations in, latents out.
-
-    What the trainer holds in place of a ``PixelEncoder`` when a transfer runs on an external
-    encoder; it is always frozen (no gradient, eval mode). ``sidecar`` and ``digest`` say which
-    file it came from, so a policy trained on it can find and check it again.
-    """
-
-    def __init__(self, module: nn.Module, spec: ExternalSpec, sidecar: Path) -> None:
-        super().__init__()
-        self.net = module.eval()
-        for param in self.net.parameters():  # ScriptModules lack requires_grad_
-            param.requires_grad_(False)
-        self.spec = spec
-        self.sidecar = Path(sidecar).resolve()
-        self.digest = external_digest(sidecar)
-        self.obs_shape = spec.obs_shape
-        self.latent_dim = spec.latent_dim
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.net(adapt_obs(obs, self.spec, self.sidecar)).float()
-
-
-class ExternalEncoder:
-    """An external encoder, loaded: the same ``encoder``, ``meta`` and ``encode`` as a cody
-    ``LoadedEncoder``, so every analysis tool takes it.
-
-    ``encode`` takes cody's observations (uint8, (N, 3k, H, W), RGB) and adapts them: the
-    newest ``frame_stack`` frames, resized to ``image_size``, channels reordered, scaled.
-    """
-
-    def __init__(self, module: torch.jit.ScriptModule, spec: ExternalSpec, path: Path, network: Path) -> None:
-        self.encoder = module
-        self.spec = spec
-        self.path = path          # the sidecar
-        self.network = network    # the TorchScript file it names
-        self.device = torch.device("cpu")
-        task = get_task(spec.task)
-        self.meta: dict[str, Any] = {
-            "task": task.name, "method": f"external:{spec.name}", "env_step": None,
-            "latent_dim": spec.latent_dim, "obs_shape": list(spec.obs_shape),
-            "arch": {"type": "pixel", "external": True}, "external": asdict(spec),
-            "config": {"frame_stack": spec.frame_stack, "image_size": spec.image_size,
-                       "action_repeat": task.action_repeat, "episode_length": 1000},
-        }
-
-    def adapt(self, obs: torch.Tensor) -> torch.Tensor:
-        """cody observations (N, 3k, H, W) uint8 -> the encoder's input convention."""
-        return adapt_obs(obs, self.spec, self.path)
-
-    def training_module(self) -> "AdaptedEncoder":
-        """The network with its input adapter as one module, for training heads on it (transfer)."""
-        return AdaptedEncoder(self.encoder, self.spec, self.path)
-
-    @torch.no_grad()
-    def encode(self, obs: np.ndarray | torch.Tensor, batch_size: int = 256) -> np.ndarray:
-        """Latents of stacked cody observations: (N, 3k, H, W) uint8 -> float32 (N, latent_dim)."""
-        obs_t = torch.as_tensor(obs)
-        if obs_t.ndim != 4:
-            raise ValueError(f"expected observations of shape (N, 3k, H, W), got {tuple(obs_t.shape)}")
-        out = [self.encoder(self.adapt(obs_t[i:i + batch_size])).float()
-               for i in range(0, obs_t.shape[0], batch_size)]
-        if not out:
-            return np.zeros((0, self.spec.latent_dim), dtype=np.float32)
-        return torch.cat(out).numpy()
-
-
-def read_spec(path: str | os.PathLike) -> tuple[ExternalSpec, Path]:
-    """The sidecar's spec and the network file it names.
-
-    Raises:
-        CheckpointError: an unreadable sidecar, a missing network file, or a bad field.
-    """
-    side = sidecar_of(path)
-    try:
-        data = json.loads(side.read_text())
-    except (OSError, ValueError) as exc:
-        raise CheckpointError(f"{side}: not a readable external-encoder sidecar ({exc})") from None
-    if data.get("format") != FORMAT:
-        raise CheckpointError(f"{side}: not an external-encoder sidecar (format {data.get('format')!r})")
-    if int(data.get("format_version", 0)) > FORMAT_VERSION:
-        raise CheckpointError(f"{side}: format version {data['format_version']} is newer than this cody_tools reads")
-    net = side.parent / str(data.get("file", side.with_suffix(".pt").name))
-    if not net.is_file():
-        raise CheckpointError(f"{side}: its network file {net} does not exist (export writes both; copy both)")
-    try:
-        spec = ExternalSpec(**{f.name: data[f.name] for f in fields(ExternalSpec) if f.name in data})
-        spec.validate()
-    except (TypeError, UsageError) as exc:
-        raise CheckpointError(f"{side}: {exc}") from None
-    return spec, net
-
-
-def external_digest(path: str | os.PathLike) -> str:
-    """Digest of an external encoder: its sidecar (how inputs are adapted) and the network it names."""
-    return file_digest(sidecar_of(path)) + file_digest(read_spec(path)[1])
-
-
-def load_external(path: str | os.PathLike) -> ExternalEncoder:
-    """Load an external encoder from its sidecar or its network file, and check it.
-
-    Raises:
-        CheckpointError: see ``read_spec``; a network file that is not TorchScript; an output
-            whose shape disagrees with the sidecar.
-    """
-    spec, net = read_spec(path)
-    try:
-        with warnings.catch_warnings():
-            warnings.simplefilter("ignore")
-            module = torch.jit.load(str(net), map_location="cpu")
-    except Exception:  # noqa: BLE001 - any failure means the same thing to the user
-        raise CheckpointError(f"{net}: not a TorchScript file (export it with "
-                              "cody_tools.external.export_encoder, or torch.jit.save)") from None
-    module.eval()
-    with torch.no_grad():
-        try:
-            out = module(_example(spec))
-        except Exception as exc:  # noqa: BLE001
-            raise CheckpointError(f"{net}: the encoder fails on input of shape (2, "
-                                  f"{', '.join(map(str, spec.obs_shape))}) {spec.input}: "
-                                  f"{str(exc).splitlines()[0][:160]}") from None
-    _check_output(out, spec, 2, str(net))
-    return ExternalEncoder(module, spec, sidecar_of(path), net)
-
-
-def require_renderable(enc: Any, path: str | os.PathLike) -> None:
-    """Refuse an external encoder whose frames came from another camera than cody renders
-    (``enc``: an ``ExternalEncoder`` or a cody ``LoadedEncoder``, which always fits)."""
-    camera = enc.meta.get("external", {}).get("camera", CODY_CAMERA)
-    if camera != CODY_CAMERA:
-        raise UsageError(f"{path} sees camera {camera}; cody renders camera {CODY_CAMERA}, so its "
-                         "observations cannot be adapted to it")
-
-
-def load_any_encoder(path: str | os.PathLike):
-    """A cody encoder.pt (or its run folder) or an external encoder (its sidecar or .pt).
-
-    Returns a ``LoadedEncoder`` or an ``ExternalEncoder``: both have ``encoder``, ``meta`` and
-    ``encode``. Raises CheckpointError like ``load_encoder`` and ``load_external``.
-    """
-    return load_external(path) if is_external(path) else load_encoder(encoder_file(path))
+        if fmt == "torchscript":
+            with warnings.catch_warnings():  # TorchScript is deprecated upstream, still loadable everywhere
+                warnings.simplefilter("ignore")
+                traced = torch.jit.trace(module, x)
+                atomic_write(path, lambda tmp: torch.jit.save(traced, str(tmp)))
+    if fmt == "export":
+        _write_program(module, x, path)
+    version = {"format_version": 1} if fmt == "torchscript" else {"format_version": 2, "network": fmt}
+    side = {"format": FORMAT, **version, "file": path.name, **asdict(spec)}
+    written = atomic_write_text(sidecar_of(path), json.dumps(side, indent=2) + "\n")
+    if fmt == "export":
+        load_external(written)  # what it wrote, the reader takes (or it says why not)
+    return written

@@ -12,7 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .checkpoints import load_encoder, load_policy
+from .checkpoints import load_encoder
+from .encoders import load_policy
 from .envs import get_task, make_env
 from .errors import UsageError
 from .evaluate import Act, reference_act, run_episode

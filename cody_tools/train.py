@@ -14,8 +14,7 @@ from torch import nn
 
 from .version import __version__
 from .agent import Agent
-from .checkpoints import (ENCODER_FORMAT, encoder_arch, load_snapshot, read_checkpoint, save_encoder,
-                          save_policy, save_snapshot)
+from .checkpoints import encoder_arch, load_snapshot, save_encoder, save_policy, save_snapshot, stores_weights
 from .config import ENCODER_UPDATES, FIELD_NAMES, TrainConfig, config_from_dict, legacy_fields
 from .device import device_name, resolve_device
 from .envs import DMCEnv, TaskSpec, get_task, make_env
@@ -23,7 +22,7 @@ from .errors import NonFiniteLossError, UsageError
 from . import runs
 from .runs import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, truncate_csv
 from .evaluate import evaluate, run_episode
-from .external import is_external, load_external, require_renderable
+from .encoders import EncoderSource, open_encoder, require_renderable
 from .methods import MethodSpec, get_method
 from .metrics import MetricAccumulator
 from .progress import StepProgress
@@ -142,15 +141,16 @@ class Trainer:
                       episode_length=self.cfg.episode_length)
         self.env = make_env(self.task, seed=seeds["train_env"], **env_kw)
         self.eval_env = make_env(self.task, seed=seeds["eval_env"], render_size=VIDEO_SIZE, **env_kw)
-        external = self._external_encoder()
-        self.agent = Agent(self.cfg, self.env.obs_shape, self.env.action_dim, self.device, encoder=external)
+        source = open_encoder(self.cfg.encoder_init) if self.cfg.encoder_init else None
+        frozen = self._frozen_encoder(source)
+        self.agent = Agent(self.cfg, self.env.obs_shape, self.env.action_dim, self.device, encoder=frozen)
         # a frozen encoder's latents never change: encode each observation once, on arrival
         self.replay = ReplayBuffer(self.cfg.replay_capacity, self.env.item_shape, self.env.item_dtype,
                                    self.env.action_dim, self.env.frame_stack, device=self.device,
                                    seed=seeds["replay"],
                                    latent_dim=self.agent.encoder.latent_dim if self.agent.caches_latents else 0)
-        if self.cfg.encoder_init and external is None:
-            self._init_encoder(Path(self.cfg.encoder_init))
+        if source is not None and frozen is None:
+            self._init_encoder(source)
         self.action_rng = np.random.default_rng(seeds["train_env"])
         self.env_step, self.episode, self.next_eval, self.wall_offset = 0, 0, 0, 0.0
         self.last_eval: float | None = None
@@ -160,23 +160,23 @@ class Trainer:
         self._t0 = time.perf_counter()
         self._open_logs()
 
-    def _external_encoder(self) -> nn.Module | None:
-        """The external encoder ``encoder_init`` names, behind its adapter; None for a cody one."""
-        path = self.cfg.encoder_init
-        if not path or not is_external(path):
+    def _frozen_encoder(self, source: EncoderSource | None) -> nn.Module | None:
+        """The module the agent holds in place of its own encoder: a frozen-only source's
+        (behind its adapter); None for none, or for a source whose weights it copies."""
+        if source is None or source.trainable:
             return None
         if not self.cfg.freeze_encoder:
-            raise UsageError(f"{path} is an external encoder: it trains frozen only (no --finetune)")
-        ext = load_external(path)
-        require_renderable(ext, Path(path))
-        return ext.training_module()
+            raise UsageError(f"{source.path} is an external encoder ({source.label}): it trains frozen only "
+                             "(no --finetune)")
+        require_renderable(source)
+        return source.training_module()
 
-    def _init_encoder(self, path: Path) -> None:
-        data = read_checkpoint(path, ENCODER_FORMAT)
-        mine = encoder_arch(self.agent.encoder)
-        if data["arch"] != mine:
-            raise UsageError(f"{path}: its encoder ({data['arch']}) does not fit this run's ({mine})")
-        self.agent.load_encoder_weights(data["encoder"])
+    def _init_encoder(self, source: EncoderSource) -> None:
+        """Copy a source's weights into the agent's encoder, refusing another architecture."""
+        theirs, mine = encoder_arch(source.encoder), encoder_arch(self.agent.encoder)
+        if theirs != mine:
+            raise UsageError(f"{source.path}: its encoder ({theirs}) does not fit this run's ({mine})")
+        self.agent.load_encoder_weights(source.encoder.state_dict())
 
     # files
     def _train_columns(self) -> list[str]:
@@ -213,7 +213,7 @@ class Trainer:
         """encoder.pt, policy.pt and snapshot.pt, each written atomically."""
         agent, meta = self.agent, self._meta()
         extras = agent.checkpoint_extras()
-        if encoder_arch(agent.encoder)["type"] != "external":  # an external encoder stays in its own file
+        if stores_weights(agent.encoder):  # an external encoder stays in its own file
             save_encoder(self.run_dir / runs.ENCODER, agent.encoder, meta, extras)
         save_policy(self.run_dir / runs.POLICY, agent.encoder, agent.actor, meta)
         save_snapshot(self.run_dir / runs.SNAPSHOT, {

@@ -5,11 +5,10 @@ from __future__ import annotations
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
-from .checkpoints import LoadedEncoder, load_encoder
 from .config import PRESETS, make_config
+from .encoders import EncoderSource, open_encoder, require_renderable
 from .options import option
 from .envs import get_task
-from .external import ExternalEncoder, is_external, load_external, require_renderable
 from .methods import METHODS, trained_as
 from .errors import UsageError
 from .analysis.plots import mean_band, new_figure, save_figure
@@ -76,61 +75,52 @@ class TransferResult:
     summary: str
 
 
-def check_pair(cfg: TransferConfig) -> tuple[str, str, Path, LoadedEncoder | ExternalEncoder]:
+def check_pair(cfg: TransferConfig) -> tuple[str, str, Path, EncoderSource]:
     """Resolve task names and the checkpoint, and refuse pairs that cannot transfer.
 
     Raises:
         UsageError: unknown task, a cross-domain pair without ``allow_cross_domain``, a missing
             checkpoint (with the command that would make it), a checkpoint of another task, a
-            state-sac checkpoint, or an external encoder of another camera or with ``finetune``.
-            CheckpointError: an unreadable checkpoint.
+            state-sac checkpoint, or a source of another camera, or a frozen-only source with
+            ``finetune``. CheckpointError: an unreadable checkpoint.
     """
     src, dst = get_task(cfg.src), get_task(cfg.dst)
     if src.domain != dst.domain and not cfg.allow_cross_domain:
         raise UsageError(f"{src.name} -> {dst.name} crosses domains ({src.domain} vs {dst.domain}); "
                          "the frozen encoder has never seen that scene. Pass --allow-cross-domain to try anyway")
     path = runs.encoder_file(cfg.ckpt) if cfg.ckpt else runs.trained_or_shipped_encoder(src.name, cfg.method, cfg.seed)
-    if is_external(path):
-        return src.name, dst.name, path, _external_source(path, src.name, cfg)
     if not path.is_file():
         shipped = runs.shipped_encoders(src.name, METHODS)
         where = "; shipped for {}: {}".format(src.name, ", ".join(
             f"--method {m} ({p})" for m, p in shipped.items())) if shipped else ""
         raise UsageError(f"no encoder checkpoint at {path}; make it with: cody train --task {src.name} "
                          f"--method {cfg.method} --seed {cfg.seed}{where}")
-    enc = load_encoder(path)
-    if enc.meta["arch"]["type"] != "pixel":
+    enc = open_encoder(path)
+    if not enc.pixels:
         raise UsageError(f"{path} is a {enc.meta['method']} checkpoint: it has no pixel encoder to transfer")
-    if enc.meta["task"] != src.name:
-        raise UsageError(f"{path} was trained on {enc.meta['task']}, not on --src {src.name}")
+    if enc.task != src.name:
+        raise UsageError(f"{path} was trained on {enc.task}, not on --src {src.name}")
+    require_renderable(enc, path)
+    if cfg.finetune and not enc.trainable:
+        raise UsageError(f"{path} is an external encoder ({enc.label}): it transfers frozen only (drop --finetune)")
     return src.name, dst.name, path, enc
 
 
-def _external_source(path: Path, src: str, cfg: TransferConfig) -> ExternalEncoder:
-    """Load an external encoder for transfer and refuse what cannot be: another task or camera,
-    or ``--finetune`` (an external network trains frozen only)."""
-    enc = load_external(path)
-    if enc.meta["task"] != src:
-        raise UsageError(f"{path} was trained on {enc.meta['task']}, not on --src {src}")
-    require_renderable(enc, path)
-    if cfg.finetune:
-        raise UsageError(f"{path} is an external encoder: it transfers frozen only (drop --finetune)")
-    return enc
+# the run settings a source fixes: its observations, and for a cody source its networks
+NETWORK_FIELDS = ("latent_dim", "num_filters", "frame_stack", "image_size")
 
 
-def network_settings(enc: LoadedEncoder | ExternalEncoder) -> tuple[dict, dict]:
+def network_settings(enc: EncoderSource) -> tuple[dict, dict]:
     """(Settings of the transfer arm, settings of the scratch arm) that the encoder fixes.
 
     Both arms see the same observations (frame stack, image size); the transfer arm's heads take
     the encoder's latent size. A cody source also fixes the scratch arm's networks (its run's
-    latent size and filters); an external source leaves the scratch arm at pixel-sac's defaults.
+    latent size and filters); an external source's metadata holds none, so the scratch arm
+    keeps pixel-sac's defaults.
     """
     cfg = enc.meta["config"]
-    if enc.meta["arch"].get("external"):
-        obs = {k: cfg[k] for k in ("frame_stack", "image_size")}
-        return {**obs, "latent_dim": enc.meta["latent_dim"]}, obs
-    nets = {k: cfg[k] for k in ("latent_dim", "num_filters", "frame_stack", "image_size")}
-    return nets, nets
+    shared = {k: cfg[k] for k in NETWORK_FIELDS if k in cfg}
+    return {**shared, "latent_dim": enc.latent_dim}, shared
 
 
 def run_transfer(cfg: TransferConfig) -> TransferResult:

@@ -14,7 +14,8 @@ from typer.testing import CliRunner
 
 from cody_cli.main import app
 from cody_tools.errors import CheckpointError, UsageError
-from cody_tools.external import ExternalEncoder, export_encoder, is_external, load_any_encoder, load_external
+from cody_tools.encoders import open_encoder, resolve
+from cody_tools.external import export_encoder, load_external
 from helpers import one_line_error
 
 runner = CliRunner()
@@ -53,11 +54,11 @@ def exported(tmp_path_factory) -> Path:
 def test_export_writes_a_network_and_its_sidecar(exported):
     side = json.loads(exported.read_text())
     assert exported.suffix == ".json" and side["file"] == "drq.pt" and side["latent_dim"] == 24
-    assert is_external(exported) and is_external(exported.with_suffix(".pt"))
+    assert resolve(exported)[0].name == resolve(exported.with_suffix(".pt"))[0].name == "torchscript"
     enc = load_external(exported.with_suffix(".pt"))
     assert enc.meta["task"] == "cartpole-balance" and enc.meta["obs_shape"] == [6, 64, 64]
-    assert not is_external(SHIPPED_CODY / "encoder.pt")
-    assert isinstance(load_any_encoder(exported), ExternalEncoder)
+    assert resolve(SHIPPED_CODY / "encoder.pt")[0].name == "cody"
+    assert open_encoder(exported).kind == "torchscript"
 
 
 def test_rollout_cache_follows_both_files_whichever_is_named(exported, tmp_path):
@@ -179,7 +180,8 @@ def test_markov_compares_an_external_encoder_with_the_shipped_cody(exported, tmp
 def test_transfer_trains_heads_on_the_frozen_external_encoder(exported, tmp_path, monkeypatch):
     from helpers import tiny_config
 
-    from cody_tools.checkpoints import load_policy, load_snapshot
+    from cody_tools.checkpoints import load_snapshot
+    from cody_tools.encoders import load_policy
     from cody_tools.train import Trainer, train
 
     encoded = []  # (observation, latent) as the trainer caches them
@@ -221,7 +223,8 @@ def test_transfer_refuses_what_an_external_encoder_cannot_do(exported, tmp_path)
 
 
 def test_a_policy_refuses_an_external_encoder_that_changed(exported, tmp_path):
-    from cody_tools.checkpoints import load_policy, save_policy
+    from cody_tools.checkpoints import save_policy
+    from cody_tools.encoders import load_policy
     from cody_tools.networks import Actor
 
     copy_pt, copy_side = tmp_path / "drq.pt", tmp_path / "drq.json"

@@ -16,7 +16,7 @@ from cody_cli.main import app
 from cody_tools.analysis.rollouts import (Rollouts, cache_path, collect, default_workers, encode_rollouts,
                                          episode_seeds)
 from cody_tools.errors import UsageError
-from cody_tools.external import load_any_encoder
+from cody_tools.encoders import open_encoder
 from cody_tools.viewer import BrowseConfig
 from helpers import one_line_error
 
@@ -76,7 +76,7 @@ def test_an_episode_does_not_depend_on_how_many_are_collected(run, serial):
 @pytest.mark.slow
 def test_re_encoding_gives_back_the_rollout_latents_exactly(run, serial):
     threads = torch.get_num_threads()
-    np.testing.assert_array_equal(encode_rollouts(serial, load_any_encoder(run / "encoder.pt")), serial.latents)
+    np.testing.assert_array_equal(encode_rollouts(serial, open_encoder(run / "encoder.pt")), serial.latents)
     assert torch.get_num_threads() == threads
 
 

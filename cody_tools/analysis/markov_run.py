@@ -10,9 +10,8 @@ from typing import Any
 import numpy as np
 import torch
 
-from ..checkpoints import LoadedEncoder, load_dynamics
+from ..encoders import EncoderSource, open_encoder
 from ..envs import get_task
-from ..external import checkpoint_name, is_external, load_any_encoder
 from ..errors import UsageError
 from ..fileio import atomic_write_text
 from ..options import option
@@ -111,8 +110,8 @@ class MarkovResult:
     warnings: list[str] = field(default_factory=list)   # one line each, for the terminal
 
 
-def _own_model_predictions(path: Path, z: np.ndarray, actions: np.ndarray) -> np.ndarray | None:
-    dyn = None if is_external(path) else load_dynamics(path)
+def _own_model_predictions(enc: EncoderSource, z: np.ndarray, actions: np.ndarray) -> np.ndarray | None:
+    dyn = enc.dynamics()
     if dyn is None:
         return None
     psi, g = dyn
@@ -153,12 +152,12 @@ def markov_data(ro: Rollouts, task: str) -> MarkovData:
                       reward=ro.rewards, position_dims=positions.shape[1])
 
 
-def _group_by_task(paths: list[Path]) -> dict[str, list[tuple[Path, LoadedEncoder]]]:
-    groups: dict[str, list[tuple[Path, LoadedEncoder]]] = {}
+def _group_by_task(paths: list[Path]) -> dict[str, list[tuple[Path, EncoderSource]]]:
+    groups: dict[str, list[tuple[Path, EncoderSource]]] = {}
     for p in paths:
-        enc = load_any_encoder(p)
+        enc = open_encoder(p)
         require_pixels(enc, p)
-        groups.setdefault(enc.meta["task"], []).append((p, enc))
+        groups.setdefault(enc.task, []).append((p, enc))
     return groups
 
 
@@ -170,21 +169,21 @@ def _interval_warning(heldout: int, episodes: int) -> str | None:
             f"{MIN_INTERVAL_EPISODES} held-out episodes, 30 for 10")
 
 
-def _measure_task(group: list[tuple[Path, LoadedEncoder]], cfg: MarkovConfig, result: MarkovResult) -> None:
+def _measure_task(group: list[tuple[Path, EncoderSource]], cfg: MarkovConfig, result: MarkovResult) -> None:
     """Roll out once for a task's encoders, measure them all on those rows, add rows and pairs."""
     paths = [p for p, _ in group]
     shared = collect_shared(paths, cfg.policy, episodes=cfg.episodes, seed=cfg.seed,
-                            show_progress=cfg.show_progress, workers=cfg.workers)
-    ro, task = shared.rollouts, group[0][1].meta["task"]
+                            show_progress=cfg.show_progress, workers=cfg.workers, sources=[e for _, e in group])
+    ro, task = shared.rollouts, group[0][1].task
     result.warnings += [shared.warning] if shared.warning else []
     heldout = len(split_episodes(ro.episodes, cfg.seed)[1])
     note = _interval_warning(heldout, cfg.episodes)
     result.warnings += [note] if note and note not in result.warnings else []
-    names = {p: _unique_name(p, [q for q, _ in group]) for p, _ in group}
+    names = {p: _unique_name(p, enc, group) for p, enc in group}
     latents, own = {}, {}
     for p, enc in group:
         latents[names[p]] = ro.latents if p == shared.source else encode_rollouts(ro, enc)
-        own[names[p]] = _own_model_predictions(p, latents[names[p]], ro.actions)
+        own[names[p]] = _own_model_predictions(enc, latents[names[p]], ro.actions)
     m = measure(latents, markov_data(ro, task), own=own, histories=cfg.history, model=cfg.model, seed=cfg.seed,
                 splits=cfg.splits, all_pairs=cfg.pairs == "all")
     common = dict(task=task, policy=describe_policy(shared.policy), episodes=cfg.episodes, heldout_episodes=heldout,
@@ -202,10 +201,9 @@ def _measure_task(group: list[tuple[Path, LoadedEncoder]], cfg: MarkovConfig, re
     result.warnings += _holds_nothing(m, list(names.values()))
 
 
-def _unique_name(path: Path, paths: list[Path]) -> str:
+def _unique_name(path: Path, enc: EncoderSource, group: list[tuple[Path, EncoderSource]]) -> str:
     """The checkpoint's table name, with its path when two compared checkpoints share it."""
-    name = checkpoint_name(path)
-    return name if [checkpoint_name(q) for q in paths].count(name) == 1 else str(path)
+    return enc.name if [e.name for _, e in group].count(enc.name) == 1 else str(path)
 
 
 def _as_dicts(figures: dict[str, Interval]) -> dict[str, dict[str, Any]]:

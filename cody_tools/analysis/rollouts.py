@@ -16,8 +16,8 @@ from typing import Any, Callable, Iterator
 import numpy as np
 import torch
 
-from ..checkpoints import LoadedEncoder, load_policy
-from ..external import external_digest, is_external, load_any_encoder, require_renderable
+from ..encoders import EncoderSource, load_policy, open_encoder, require_pixels, require_renderable
+from ..encoders import rollout_source as _rollout_index
 from ..envs import DMCEnv, make_env
 from ..errors import UsageError
 from ..fileio import atomic_write_bytes, file_digest
@@ -129,11 +129,12 @@ class SharedRollouts:
 
 
 def collect_shared(paths: list[Path], policy: str | None, *, episodes: int, seed: int,
-                   show_progress: bool = True, workers: int = 1) -> SharedRollouts:
-    """Collect the rollouts that ``paths`` (encoders of one task) share: rendered for
-    ``rollout_source``, the actions chosen by ``rollout_policy``, in ``workers`` processes
-    (see ``collect``; the rollouts do not depend on it)."""
-    source = rollout_source(paths)
+                   show_progress: bool = True, workers: int = 1,
+                   sources: list[EncoderSource] | None = None) -> SharedRollouts:
+    """Collect the rollouts that ``paths`` (encoders of one task; ``sources``: the same, opened)
+    share: rendered for ``rollout_source``, the actions chosen by ``rollout_policy``, in
+    ``workers`` processes (see ``collect``; the rollouts do not depend on it)."""
+    source = rollout_source(paths, sources)
     chosen, warning = rollout_policy([source] + [p for p in paths if p != source], policy)
     rollouts = collect(source, episodes=episodes, policy="random" if chosen is None else str(chosen),
                        seed=seed, show_progress=show_progress, workers=workers)
@@ -145,21 +146,19 @@ def describe_policy(policy: Path | None) -> str:
     return "random actions" if policy is None else f"policy {policy} (deterministic)"
 
 
-def rollout_source(paths: list[Path]) -> Path:
-    """The checkpoint whose task settings render shared rollouts: the first cody checkpoint
-    (external encoders adapt to its frames), else the first."""
-    return next((p for p in paths if not is_external(p)), paths[0])
+def rollout_source(paths: list[Path], sources: list[EncoderSource] | None = None) -> Path:
+    """The checkpoint whose task settings render shared rollouts: the first that needs its own
+    observations exactly (external encoders adapt to its frames), else the first."""
+    sources = sources if sources is not None else [open_encoder(p) for p in paths]
+    return paths[_rollout_index(sources)]
 
 
-def require_pixels(enc: LoadedEncoder, path: Path) -> None:
-    """Refuse checkpoints without a pixel encoder (state-sac)."""
-    if enc.meta["arch"]["type"] != "pixel":
-        raise UsageError(f"{path} is a {enc.meta['method']} checkpoint: it has no pixel encoder to analyse")
-
-
-def cache_path(encoder_path: Path, policy: Path | None, episodes: int, seed: int) -> Path:
-    """Where the rollouts of this checkpoint, policy (None: random), episode count and seed are cached."""
-    key = external_digest(encoder_path) if is_external(encoder_path) else file_digest(encoder_path)
+def cache_path(encoder: Path | EncoderSource, policy: Path | None, episodes: int, seed: int) -> Path:
+    """Where the rollouts of this encoder (a source or its path), policy (None: random), episode
+    count and seed are cached: keyed by the source's digest, beside the file that names it."""
+    source = encoder if isinstance(encoder, EncoderSource) else open_encoder(encoder)
+    encoder_path = source.path
+    key = source.digest
     name = "random" if policy is None else "trained"
     if policy is not None:
         key += file_digest(policy)
@@ -202,7 +201,7 @@ def _torch_threads(n: int) -> Iterator[None]:
         torch.set_num_threads(old)
 
 
-def _load_actor(policy: Path | None, enc: LoadedEncoder, path: Path) -> Act | None:
+def _load_actor(policy: Path | None, enc: EncoderSource, path: Path) -> Act | None:
     """The deterministic actions of ``policy`` (None: random actions), checked to fit the encoder's task."""
     if policy is None:
         return None
@@ -213,14 +212,14 @@ def _load_actor(policy: Path | None, enc: LoadedEncoder, path: Path) -> Act | No
     return lambda obs: pol.act(obs, deterministic=True)
 
 
-def _rollout_env(enc: LoadedEncoder) -> DMCEnv:
+def _rollout_env(enc: EncoderSource) -> DMCEnv:
     """An environment with the checkpoint's task settings; each episode reseeds it."""
     cfg = enc.meta["config"]
-    return make_env(enc.meta["task"], seed=0, frame_stack=cfg["frame_stack"], image_size=cfg["image_size"],
+    return make_env(enc.task, seed=0, frame_stack=cfg["frame_stack"], image_size=cfg["image_size"],
                     action_repeat=cfg["action_repeat"], episode_length=cfg["episode_length"])
 
 
-def _run_episode(env: DMCEnv, enc: LoadedEncoder, act: Act | None, seed: int, episode: int) -> dict[str, np.ndarray]:
+def _run_episode(env: DMCEnv, enc: EncoderSource, act: Act | None, seed: int, episode: int) -> dict[str, np.ndarray]:
     """Every step of one episode, seeded by ``episode_seeds(seed, episode)``: the Rollouts fields."""
     env_seed, rng = episode_seeds(seed, episode)
     env.reseed(env_seed)
@@ -241,7 +240,7 @@ def _run_episode(env: DMCEnv, enc: LoadedEncoder, act: Act | None, seed: int, ep
                 qpos=np.stack(cols["qpos"]), qvel=np.stack(cols["qvel"]))
 
 
-def _run_in_process(enc: LoadedEncoder, act: Act | None, episodes: int, seed: int,
+def _run_in_process(enc: EncoderSource, act: Act | None, episodes: int, seed: int,
                     bar: StepProgress) -> list[dict[str, np.ndarray]]:
     """The episodes one after another in one environment, torch on one thread as in a worker."""
     env, parts = _rollout_env(enc), []
@@ -258,7 +257,7 @@ def _run_in_process(enc: LoadedEncoder, act: Act | None, episodes: int, seed: in
 def _init_worker(path: Path, policy: Path | None) -> None:
     """Load the encoder, the policy and an environment once in a worker process."""
     torch.set_num_threads(1)
-    enc = load_any_encoder(path)
+    enc = open_encoder(path)
     _WORKER.update(enc=enc, act=_load_actor(policy, enc, path), env=_rollout_env(enc))
 
 
@@ -315,11 +314,11 @@ def collect(checkpoint: str | os.PathLike, *, episodes: int = 5, policy: str | N
     if episodes < 1:
         raise UsageError(f"episodes must be at least 1, got {episodes}")
     check_workers(workers)
-    enc = load_any_encoder(path)
+    enc = open_encoder(path)
     require_pixels(enc, path)
     require_renderable(enc, path)
     policy = resolve_policy(path, policy)
-    cache = cache_path(path, policy, episodes, seed)
+    cache = cache_path(enc, policy, episodes, seed)
     if use_cache and cache.is_file():
         return Rollouts.from_npz(cache)
     act = _load_actor(policy, enc, path)
@@ -344,15 +343,15 @@ def stacked_observations(rollouts: Rollouts, frame_stack: int = 3, rows: np.ndar
     return np.concatenate(parts, axis=1)
 
 
-def encode_rollouts(rollouts: Rollouts, enc: LoadedEncoder) -> np.ndarray:
+def encode_rollouts(rollouts: Rollouts, enc: EncoderSource) -> np.ndarray:
     """Latents of every rollout step under another encoder (same observations, fair comparison).
 
     Encoded as ``collect`` encodes its own, one episode per batch with torch on one thread: the
     rollouts' own encoder gives back exactly ``rollouts.latents``, whatever torch's thread count.
     """
-    k = enc.meta["config"]["frame_stack"]  # an external encoder resizes the frames to its own size
+    k = enc.spec.frame_stack  # an adapting encoder resizes the frames to its own size
     starts = np.flatnonzero(rollouts.episodes[1:] != rollouts.episodes[:-1]) + 1
     with _torch_threads(1):
         out = [enc.encode(stacked_observations(rollouts, k, rows))
                for rows in np.split(np.arange(len(rollouts)), starts) if len(rows)]
-    return np.concatenate(out) if out else np.zeros((0, enc.meta["latent_dim"]), dtype=np.float32)
+    return np.concatenate(out) if out else np.zeros((0, enc.latent_dim), dtype=np.float32)

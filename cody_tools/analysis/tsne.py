@@ -9,7 +9,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..external import checkpoint_name, load_any_encoder
+from ..encoders import open_encoder
 from ..errors import UsageError
 from ..fileio import atomic_write_bytes
 from ..runs import encoder_file
@@ -98,7 +98,8 @@ def run_tsne(cfg: TsneConfig) -> TsneResult:
     """
     rows, cols = cfg.validate()
     path = encoder_file(cfg.checkpoint)
-    task = load_any_encoder(path).meta["task"]
+    source = open_encoder(path)
+    task = source.task
     check_coloring(cfg.color, task)
     rollouts = collect(path, episodes=cfg.episodes, policy=cfg.policy, seed=cfg.seed,
                        show_progress=cfg.show_progress)
@@ -111,7 +112,7 @@ def run_tsne(cfg: TsneConfig) -> TsneResult:
     out = Path(cfg.out) if cfg.out else path.parent / "analysis"
     values, label = color_values(rollouts, cfg.color, task)[idx], color_label(cfg.color, task)
     grid_png = save_png(grid_image(rollouts.frames[idx], cells, rows, cols, cfg.cell_px), out / "tsne_grid.png")
-    title = f"t-SNE of {len(idx)} latents ({checkpoint_name(path)}), colour: {label}"
+    title = f"t-SNE of {len(idx)} latents ({source.name}), colour: {label}"
     scatter = scatter_png(coords, values, label, title, out / "tsne_scatter.png")
     buf = io.BytesIO()
     np.savez(buf, latents=latents, coords=coords, cells=cells, rewards=rollouts.rewards[idx],

@@ -1,7 +1,7 @@
 """``EncodedObservation``: a frozen encoder between a pixel env and any agent.
 
-The wrapper takes any encoder the toolkit loads (a cody ``encoder.pt`` or an external
-TorchScript encoder, see docs/external.md) and hands the agent its latents instead of pixels.
+The wrapper takes any encoder source the toolkit opens (a cody ``encoder.pt`` or an external
+encoder, see docs/external.md; ``cody_tools.encoders``) and hands the agent its latents instead of pixels.
 It checks once, when it is made, that the encoder fits the env: the same scene (domain), the
 same camera, and observations it can take (a cody encoder: exactly its frame stack and image
 size; an external one: at least its frame stack, any image size, which it adapts).
@@ -20,34 +20,32 @@ from gymnasium.vector import VectorEnv, VectorObservationWrapper
 from gymnasium.vector.utils import batch_space
 
 from ..checkpoints import LoadedEncoder
+from ..encoders import EncoderSource as Encoder
+from ..encoders import as_source
 from ..envs import TaskSpec, get_task
 from ..errors import UsageError
-from ..external import CODY_CAMERA, ExternalEncoder, load_any_encoder
 
-Encoder = Union[LoadedEncoder, ExternalEncoder]
-EncoderSource = Union[LoadedEncoder, ExternalEncoder, str, os.PathLike]
+EncoderSource = Union[Encoder, LoadedEncoder, str, os.PathLike]
 
 
 def resolve_encoder(encoder: EncoderSource) -> tuple[Encoder, str]:
-    """A loaded encoder and the name messages call it by.
+    """An encoder source and the name messages call it by.
 
     Args:
-        encoder: A ``LoadedEncoder`` / ``ExternalEncoder`` (kept on its device), or a path:
-            a cody ``encoder.pt`` or its run folder, or an external encoder's ``.json`` / ``.pt``
-            (loaded on the CPU with ``load_any_encoder``).
+        encoder: An encoder source (``cody_tools.encoders.open_encoder``) or a ``LoadedEncoder``
+            (kept on its device), or a path: a cody ``encoder.pt`` or its run folder, or an
+            external encoder's ``.json`` / network file (opened on the CPU).
 
     Raises:
         CheckpointError: A path that does not load.
         UsageError: Anything else.
     """
+    source = as_source(encoder)
     if isinstance(encoder, (str, os.PathLike)):
-        return load_any_encoder(encoder), str(encoder)
-    if not (hasattr(encoder, "encode") and isinstance(getattr(encoder, "meta", None), dict)):
-        raise UsageError(f"encoder must be a loaded encoder (load_encoder, load_external) or the path of one, "
-                         f"got {type(encoder).__name__}")
-    if isinstance(encoder, ExternalEncoder):
-        return encoder, str(encoder.path)
-    return encoder, f"the {encoder.meta.get('task')} {encoder.meta.get('method')} encoder"
+        return source, str(encoder)
+    if source.path is not None:
+        return source, str(source.path)
+    return source, f"the {source.task} {source.meta.get('method')} encoder"
 
 
 def _shape_words(shape: tuple[int, ...]) -> str:
@@ -71,30 +69,30 @@ def check_fit(encoder: Encoder, space: gymnasium.Space, task: TaskSpec | None, c
             message names both shapes); another camera; a task of another domain.
     """
     meta = encoder.meta
-    if meta.get("arch", {}).get("type") != "pixel":
+    if not encoder.pixels:
         raise UsageError(f"{name} is a {meta.get('method')} checkpoint: it encodes state vectors, not pixels")
     if (not isinstance(space, spaces.Box) or space.dtype != np.uint8 or len(space.shape) != 3
             or space.shape[0] % 3):
         raise UsageError(f"{name} takes uint8 pixel observations of shape {tuple(meta['obs_shape'])}; "
                          f"the env's observation space is {space}")
     got, want = tuple(space.shape), tuple(meta["obs_shape"])
-    external = meta.get("external")
-    if external:  # adapt_obs takes the newest frames and resizes them
-        if got[0] // 3 < external["frame_stack"]:
+    frames = encoder.spec.frame_stack
+    if encoder.adapts:  # it takes the newest frames and resizes them
+        if got[0] // 3 < frames:
             raise UsageError(f"{name} takes observations of shape {_shape_words(want)}, the env gives "
-                             f"{_shape_words(got)}: make the env with frame_stack >= {external['frame_stack']}")
+                             f"{_shape_words(got)}: make the env with frame_stack >= {frames}")
     elif got != want:
         raise UsageError(f"{name} takes observations of shape {_shape_words(want)}, the env gives "
                          f"{_shape_words(got)}: make the env with frame_stack={want[0] // 3}, "
                          f"image_size={want[1]}")
-    seen = external.get("camera", CODY_CAMERA) if external else CODY_CAMERA
+    seen = encoder.spec.camera
     if camera is not None and camera != seen:
         raise UsageError(f"{name} was trained on frames of camera {seen}, the env renders camera {camera}")
     if task is None:
         warnings.warn(f"the env does not say its task (not a cody_tools.gym env): only the observation "
                       f"shape of {name} was checked", stacklevel=3)
         return
-    source = get_task(meta["task"])
+    source = get_task(encoder.task)
     if source.domain != task.domain and not allow_cross_domain:
         raise UsageError(f"{name} was trained on {source.name}, the env runs {task.name}: another domain "
                          f"({source.domain} vs {task.domain}), a scene the encoder has never seen; "
@@ -142,7 +140,8 @@ class EncodedObservation(gymnasium.ObservationWrapper):
         ...                          "checkpoints/cartpole-balance-cody")
     """
 
-    def __new__(cls, env: Any, *args: Any, **kwargs: Any) -> Any:
+    def __new__(cls, env: Any = None, *args: Any, **kwargs: Any) -> Any:
+        # env is optional: copy and pickle make instances with cls.__new__(cls)
         if cls is EncodedObservation and isinstance(env, VectorEnv):
             return EncodedVectorObservation(env, *args, **kwargs)
         return super().__new__(cls)

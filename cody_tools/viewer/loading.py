@@ -6,8 +6,7 @@ from pathlib import Path
 from typing import Callable
 
 from ..analysis.rollouts import collect_shared, describe_policy, encode_rollouts, require_pixels
-from ..checkpoints import LoadedEncoder
-from ..external import load_any_encoder
+from ..encoders import EncoderSource, open_encoder
 from ..errors import UsageError
 from ..runs import encoder_file
 from .config import BrowseConfig
@@ -15,7 +14,7 @@ from .projection import project
 from .state import CheckpointView, ViewerState
 
 
-def load_checkpoints(paths: list[str]) -> list[tuple[Path, LoadedEncoder]]:
+def load_checkpoints(paths: list[str]) -> list[tuple[Path, EncoderSource]]:
     """Load every encoder; refuse state-sac checkpoints and checkpoints of different tasks or image sizes.
 
     Raises:
@@ -25,28 +24,25 @@ def load_checkpoints(paths: list[str]) -> list[tuple[Path, LoadedEncoder]]:
     loaded = []
     for p in paths:
         path = encoder_file(p)
-        enc = load_any_encoder(path)
+        enc = open_encoder(path)
         require_pixels(enc, path)
         loaded.append((path, enc))
-    tasks = {enc.meta["task"] for _, enc in loaded}
+    tasks = {enc.task for _, enc in loaded}
     if len(tasks) > 1:
-        listing = ", ".join(f"{path} ({enc.meta['task']})" for path, enc in loaded)
+        listing = ", ".join(f"{path} ({enc.task})" for path, enc in loaded)
         raise UsageError(f"checkpoints must share one task to share observations, got: {listing}")
     # external encoders adapt to the frames; cody checkpoints need the size they were trained on
-    sizes = {tuple(enc.meta["obs_shape"][1:]) for _, enc in loaded if "external" not in enc.meta}
+    sizes = {tuple(enc.spec.obs_shape[1:]) for _, enc in loaded if not enc.adapts}
     if len(sizes) > 1:
         raise UsageError(f"checkpoints must share one image size, got: {', '.join(sorted(map(str, sizes)))}")
     return loaded
 
 
-def view_names(loaded: list[tuple[Path, LoadedEncoder]]) -> list[str]:
-    """Unique dropdown labels: run folder, method and training step."""
+def view_names(loaded: list[tuple[Path, EncoderSource]]) -> list[str]:
+    """Unique dropdown labels: each source's title (run folder, method and training step)."""
     names: list[str] = []
-    for path, enc in loaded:
-        if "external" in enc.meta:
-            base = f"{enc.meta['external']['name']} (external)"
-        else:
-            base = f"{path.parent.name} ({enc.meta.get('method', '?')} @ {enc.meta.get('env_step', '?')})"
+    for _, enc in loaded:
+        base = enc.title
         name, n = base, 2
         while name in names:
             name, n = f"{base} #{n}", n + 1
@@ -54,7 +50,7 @@ def view_names(loaded: list[tuple[Path, LoadedEncoder]]) -> list[str]:
     return names
 
 
-def build_state(cfg: BrowseConfig, loaded: list[tuple[Path, LoadedEncoder]] | None = None,
+def build_state(cfg: BrowseConfig, loaded: list[tuple[Path, EncoderSource]] | None = None,
                 warn: Callable[[str], None] | None = None) -> ViewerState:
     """Collect (or reuse cached) rollouts with the first checkpoint, encode them with the others, project.
 
@@ -69,7 +65,7 @@ def build_state(cfg: BrowseConfig, loaded: list[tuple[Path, LoadedEncoder]] | No
     cfg.validate()
     loaded = loaded if loaded is not None else load_checkpoints(cfg.checkpoints)
     shared = collect_shared([path for path, _ in loaded], cfg.policy, episodes=cfg.episodes, seed=cfg.seed,
-                            show_progress=cfg.show_progress, workers=cfg.workers)
+                            show_progress=cfg.show_progress, workers=cfg.workers, sources=[e for _, e in loaded])
     if shared.warning and warn is not None:
         warn(shared.warning)
     rollouts = shared.rollouts
@@ -81,5 +77,5 @@ def build_state(cfg: BrowseConfig, loaded: list[tuple[Path, LoadedEncoder]] | No
         reference = points if reference is None else reference
         views.append(CheckpointView(name, latents, points))
     return ViewerState(rollouts, views, k=cfg.neighbours, coloring=cfg.coloring,
-                       task=str(loaded[0][1].meta["task"]), projection=cfg.projection,
+                       task=loaded[0][1].task, projection=cfg.projection,
                        compare=cfg.comparing, policy=describe_policy(shared.policy))

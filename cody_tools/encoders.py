@@ -1,0 +1,311 @@
+"""Where an encoder comes from: one protocol for every kind, and the registry that resolves a path.
+
+Every command (tsne, markov, browse, transfer, video, evaluate, inspect, the Gymnasium
+wrapper) takes an ``EncoderSource``: what it sees (task, observation spec), what it gives
+(latent size), who it is (name, digest), and what the commands do with it (``encode``, a frozen
+module to train heads on, its own dynamics model, a description). Three kinds implement it:
+
+| kind          | files                                   | module      |
+|---------------|-----------------------------------------|-------------|
+| ``cody``      | encoder.pt (or its run folder)          | here        |
+| ``torchscript`` | NAME.pt + NAME.json (deprecated upstream) | external.py |
+| ``export``    | NAME.pt2 + NAME.json (``torch.export``)  | external.py |
+
+``open_encoder`` resolves a path to one source, once (the sidecar is read once; a path no
+sidecar claims is a cody checkpoint). This module and the sources it registers are the only
+code that knows which kind an encoder is; everything else asks the source.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+from dataclasses import dataclass
+from functools import cached_property
+from pathlib import Path
+from typing import Any, Callable, Protocol, Union, runtime_checkable
+
+import numpy as np
+import torch
+from torch import nn
+
+from . import external
+from .checkpoints import (ENCODER_FORMAT, POLICY_FORMAT, SNAPSHOT_FORMAT, LoadedEncoder, LoadedPolicy,
+                          load_dynamics, load_encoder, read_checkpoint)
+from .checkpoints import load_policy as _load_policy
+from .envs import CODY_CAMERA, ObservationSpec
+from .errors import CheckpointError, UsageError
+from .fileio import file_digest
+from .runs import encoder_file
+
+
+@runtime_checkable
+class EncoderSource(Protocol):
+    """What every encoder source provides.
+
+    Attributes:
+        kind: its registry name (``cody``, ``torchscript``, ``export``).
+        label: the kind in words (``cody checkpoint``, ``TorchScript``, ``torch.export``).
+        path: the file that names it (encoder.pt, or the sidecar).
+        name: a short label for tables (a run folder's name, an external file's stem).
+        title: a longer label for legends and dropdowns.
+        task: the task it was trained on.
+        spec: the observations it takes (frame stack, size, input dtype, channel order, camera).
+        latent_dim: the size of its latents.
+        pixels: whether it encodes frames (a state-sac checkpoint's does not).
+        adapts: whether it adapts cody's frames (any size, at least ``spec.frame_stack`` frames)
+            rather than needing exactly ``spec.obs_shape``.
+        trainable: whether its weights can be copied into a new agent and fine-tuned.
+        meta: run metadata as a cody checkpoint holds it (method, env_step, config, obs_shape, ...).
+        encoder: the network, in eval mode.
+        digest: a digest of every file that decides its latents (caches, policies that name it).
+    """
+
+    kind: str
+    label: str
+    path: Path | None
+    name: str
+    title: str
+    task: str
+    spec: ObservationSpec
+    latent_dim: int
+    pixels: bool
+    adapts: bool
+    trainable: bool
+    meta: dict[str, Any]
+    encoder: nn.Module
+
+    @property
+    def digest(self) -> str: ...
+
+    def encode(self, obs: np.ndarray | torch.Tensor, batch_size: int = 256) -> np.ndarray:
+        """Latents of stacked cody observations (N, 3k, H, W) uint8 -> float32 (N, latent_dim)."""
+
+    def training_module(self) -> nn.Module:
+        """The network as one frozen module taking cody observations (transfer, Gymnasium)."""
+
+    def dynamics(self) -> tuple[nn.Module, nn.Module] | None:
+        """Its own (action encoder, transition model), or None."""
+
+    def describe(self) -> list[tuple[str, str]]:
+        """(field, value) lines for `cody inspect`."""
+
+
+# the cody checkpoint ------------------------------------------------------------------------------
+class CodySource:
+    """A cody ``encoder.pt``: weights, architecture and the run's metadata in one file."""
+
+    kind = "cody"
+    label = "cody checkpoint"
+    adapts = False
+    trainable = True
+
+    def __init__(self, loaded: LoadedEncoder, path: Path | None) -> None:
+        self.loaded, self.path = loaded, path
+        self.meta, self.encoder, self.device = loaded.meta, loaded.encoder, loaded.device
+        self.task = str(self.meta["task"])
+        self.latent_dim = int(self.meta["latent_dim"])
+        self.pixels = self.meta["arch"]["type"] == "pixel"
+        shape = list(self.meta["obs_shape"])
+        frames = self.meta.get("config", {}).get("frame_stack", shape[0] // 3 if self.pixels else 1)
+        self.spec = ObservationSpec(int(frames), int(shape[-1]) if self.pixels else 0, "uint8", "rgb", CODY_CAMERA)
+        method, step = self.meta.get("method", "?"), self.meta.get("env_step", "?")
+        self.name = path.parent.name if path is not None else f"{self.task}-{method}"
+        self.title = f"{self.name} ({method} @ {step})"
+
+    @cached_property
+    def digest(self) -> str:
+        """The file's digest (or, for an encoder loaded without one, its weights')."""
+        if self.path is not None:
+            return file_digest(self.path)
+        h = hashlib.sha256()
+        for key, value in sorted(self.encoder.state_dict().items()):
+            h.update(key.encode())
+            h.update(value.detach().cpu().contiguous().numpy().tobytes())
+        return h.hexdigest()
+
+    def encode(self, obs: np.ndarray | torch.Tensor, batch_size: int = 256) -> np.ndarray:
+        return self.loaded.encode(obs, batch_size)
+
+    def training_module(self) -> nn.Module:
+        for param in self.encoder.parameters():
+            param.requires_grad_(False)
+        return self.encoder.eval()
+
+    def dynamics(self) -> tuple[nn.Module, nn.Module] | None:
+        return None if self.path is None else load_dynamics(self.path, self.device)
+
+    def describe(self) -> list[tuple[str, str]]:
+        if self.path is None:
+            raise UsageError("an encoder loaded without its file has no file to describe")
+        return describe_cody_file(self.path)
+
+
+def _obs_words(shape: list[int], frame_stack: int | None, dtype: str) -> str:
+    stack = f", {frame_stack} stacked RGB frames" if frame_stack else ""
+    return f"{' x '.join(map(str, shape))} {dtype}{stack}"
+
+
+def describe_cody_file(path: Path) -> list[tuple[str, str]]:
+    """(field, value) lines of a cody encoder.pt, policy.pt or snapshot.pt.
+
+    Raises:
+        CheckpointError: not a readable cody checkpoint.
+    """
+    data = read_checkpoint(path, None, mmap=True)
+    kind = {ENCODER_FORMAT: "cody encoder checkpoint", POLICY_FORMAT: "cody policy checkpoint",
+            SNAPSHOT_FORMAT: "cody training snapshot (resume state)"}.get(data["format"], data["format"])
+    lines = [("kind", f"{kind}, format version {data.get('format_version')}")]
+    if data["format"] == SNAPSHOT_FORMAT:
+        return lines + [("env step", str(data.get("env_step", "?")))]
+    cfg = data.get("config", {})
+    arch = data.get("arch", {})
+    observation = _obs_words(list(data.get("obs_shape", [])), cfg.get("frame_stack"), "uint8 0-255")
+    if arch.get("type") == "identity":
+        observation = "proprioceptive state (no pixel encoder)"
+    lines += [("task", str(data.get("task", "?"))), ("method", str(data.get("method", "?"))),
+              ("env step", str(data.get("env_step", "?"))), ("observation", observation),
+              ("latent size", str(data.get("latent_dim", arch.get("latent_dim", "?"))))]
+    if _is_reference(arch):
+        lines.append(("encoder", f"external, frozen, in {arch.get('sidecar')} (not in this file)"))
+    if data.get("extras"):
+        lines.append(("extras", ", ".join(sorted(data["extras"]))))
+    lines.append(("source", f"cody_tools {data.get('cody_tools_version', '?')}, torch "
+                            f"{data.get('torch_version', '?')}, seed {data.get('seed', '?')}"))
+    return lines
+
+
+def _open_cody(path: Path, sidecar: dict[str, Any] | None) -> CodySource:
+    return CodySource(load_encoder(path), path)
+
+
+# the registry -------------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class SourceKind:
+    """One kind of encoder source: which paths it claims and how it opens and describes them.
+
+    ``claims`` and ``open`` take the file (a run folder already resolved to its encoder.pt)
+    and the JSON of its external-encoder sidecar, or None when it has none.
+    """
+
+    name: str
+    claims: Callable[[Path, Union[dict, None]], bool]
+    open: Callable[[Path, Union[dict, None]], EncoderSource]
+    describe: Callable[[Path, Union[dict, None]], list]
+
+
+def _sidecar_kind(name: str) -> SourceKind:
+    cls = external.SOURCES[name]
+    return SourceKind(name, lambda path, side: side is not None and external.network_format(side) == name,
+                      lambda path, side: cls(path, side), lambda path, side: cls(path, side).describe())
+
+
+# in order: the first that claims a path opens it; the cody checkpoint takes what no sidecar claims
+KINDS: tuple[SourceKind, ...] = (
+    _sidecar_kind("export"),
+    _sidecar_kind("torchscript"),
+    SourceKind("cody", lambda path, side: side is None, _open_cody, lambda path, side: describe_cody_file(path)),
+)
+
+
+def resolve(path: str | os.PathLike) -> tuple[SourceKind, Path, dict | None]:
+    """The kind that claims ``path``, its file (a run folder's encoder.pt) and its sidecar's JSON.
+
+    Raises:
+        CheckpointError: a sidecar naming a network format no kind reads.
+    """
+    file = encoder_file(path)
+    side = external.read_sidecar(file)
+    for kind in KINDS:
+        if kind.claims(file, side):
+            return kind, file, side
+    raise CheckpointError(f"{external.sidecar_of(file)}: network {external.network_format(side)!r} is not one of "
+                          f"{', '.join(external.NETWORKS)}")
+
+
+def open_encoder(path: str | os.PathLike) -> EncoderSource:
+    """The encoder source at ``path``: a cody encoder.pt or run folder, or an external encoder's
+    sidecar or network file (.pt, .pt2), loaded on the CPU and checked.
+
+    Raises:
+        CheckpointError: a file its kind cannot read (missing, damaged, refused, another format).
+    """
+    kind, file, side = resolve(path)
+    return kind.open(file, side)
+
+
+def as_source(encoder: EncoderSource | LoadedEncoder | str | os.PathLike) -> EncoderSource:
+    """A source from a path, a source (itself), or a cody ``LoadedEncoder`` (kept on its device).
+
+    Raises:
+        UsageError: anything else. CheckpointError: a path that does not load.
+    """
+    if isinstance(encoder, (str, os.PathLike)):
+        return open_encoder(encoder)
+    if isinstance(encoder, LoadedEncoder):
+        return CodySource(encoder, None)
+    if isinstance(encoder, EncoderSource):
+        return encoder
+    raise UsageError(f"encoder must be a loaded encoder (open_encoder, load_encoder) or the path of one, "
+                     f"got {type(encoder).__name__}")
+
+
+def describe(path: str | os.PathLike) -> list[tuple[str, str]]:
+    """(field, value) lines describing an encoder source, a cody policy.pt or snapshot.pt.
+
+    Raises:
+        CheckpointError: a path that is none of these (missing, damaged, another format).
+    """
+    kind, file, side = resolve(path)
+    return kind.describe(file, side)
+
+
+# what every command checks ------------------------------------------------------------------------
+def require_pixels(source: EncoderSource, path: str | os.PathLike | None = None) -> None:
+    """Refuse a source without a pixel encoder (state-sac)."""
+    if not source.pixels:
+        raise UsageError(f"{path or source.path} is a {source.meta.get('method')} checkpoint: it has no pixel "
+                         "encoder to analyse")
+
+
+def require_renderable(source: EncoderSource, path: str | os.PathLike | None = None) -> None:
+    """Refuse a source whose frames came from another camera than cody renders."""
+    if source.spec.camera != CODY_CAMERA:
+        raise UsageError(f"{path or source.path} sees camera {source.spec.camera}; cody renders camera "
+                         f"{CODY_CAMERA}, so its observations cannot be adapted to it")
+
+
+def rollout_source(sources: list[EncoderSource]) -> int:
+    """The index of the source whose task settings render shared rollouts: the first that
+    needs its own observations exactly (the others adapt to its frames), else the first."""
+    return next((i for i, s in enumerate(sources) if not s.adapts), 0)
+
+
+# policies that name their encoder ------------------------------------------------------------------
+def _is_reference(arch: dict[str, Any]) -> bool:
+    """Whether a saved encoder arch names a file (an external encoder) instead of holding weights."""
+    return "sidecar" in arch and "digest" in arch
+
+
+def referenced_encoder(arch: dict[str, Any], policy: str | os.PathLike) -> nn.Module:
+    """The frozen encoder a policy.pt names by path and digest, checked to be the one it was trained on.
+
+    Raises:
+        CheckpointError: the file is missing or changed since.
+    """
+    side = Path(arch["sidecar"])
+    if not side.is_file():
+        raise CheckpointError(f"{policy}: acts through the external encoder {side}, which is missing")
+    source = open_encoder(side)
+    if source.digest != arch["digest"]:
+        raise CheckpointError(f"{policy}: the external encoder {side} changed since this policy was trained on it")
+    return source.training_module()
+
+
+def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu") -> LoadedPolicy:
+    """Load policy.pt safely, with the encoder it holds or names.
+
+    Raises:
+        CheckpointError: like ``checkpoints.load_policy``, and see ``referenced_encoder``.
+    """
+    return _load_policy(path, device, referenced=referenced_encoder)
