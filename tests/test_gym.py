@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import os
 import subprocess
 import sys
@@ -260,6 +261,9 @@ def test_an_env_of_another_kind_is_checked_on_shapes_with_a_warning(shipped):
         env = cg.EncodedObservation(FakePixelEnv(), shipped)
     obs, _ = env.reset(seed=0)
     assert obs.shape == (50,)
+    twin = copy.deepcopy(env)  # copy and pickle build the wrapper with cls.__new__(cls)
+    np.testing.assert_array_equal(twin.observation(np.zeros((9, 84, 84), np.uint8)),
+                                  shipped.encode(np.zeros((1, 9, 84, 84), np.uint8))[0])
     state_env = FakePixelEnv()
     state_env.observation_space = gymnasium.spaces.Box(-1, 1, (5,), np.float32)
     with pytest.raises(UsageError, match=r"uint8 pixel observations of shape \(9, 84, 84\); the env's "
