@@ -124,32 +124,3 @@ def config_command(config_cls: type, train_options: tuple[str, ...] | None = Non
         return wrapped
 
     return decorate
-
-
-def with_config_options(config_cls: type, skip: tuple[str, ...]) -> Callable[[Callable], Callable]:
-    """Add one ``--field-name`` option per dataclass field (help from its metadata), not set
-    unless given: the decorated function receives them in ``**overrides`` (None when not given).
-    """
-    fields = [f for f in dataclasses.fields(config_cls) if f.name not in skip and f.metadata.get("cli", True)]
-
-    def decorate(func: Callable) -> Callable:
-        sig = inspect.signature(func)
-        params = [p for p in sig.parameters.values() if p.kind != inspect.Parameter.VAR_KEYWORD]
-        annotations = dict(func.__annotations__)
-        for f in fields:
-            annotation = Optional[_annotation(f)]
-            params.append(_parameter(f, None, annotation, f"{f.metadata['help']} (default: {field_default(f)})",
-                                     f"Config: {f.metadata['group']}"))
-            annotations[f.name] = annotation
-        names = {f.name for f in fields}
-
-        @functools.wraps(func)
-        def wrapper(**kwargs: Any) -> Any:
-            overrides = {k: kwargs.pop(k) for k in list(kwargs) if k in names}
-            return func(**kwargs, **overrides)
-
-        wrapper.__signature__ = sig.replace(parameters=params)
-        wrapper.__annotations__ = annotations
-        return wrapper
-
-    return decorate

@@ -14,7 +14,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from .augment import random_shift
-from .config import TrainConfig
+from .config import TrainConfig, objective_weight
 from .losses import get_objective
 from .methods import AuxiliaryModel, get_method
 from .networks import Actor, Critic, make_encoder, soft_update, weight_init
@@ -92,8 +92,7 @@ class Agent:
         self.critic = Critic(latent, self.action_dim, cfg.hidden_dim)
         self.aux = None
         if self.spec.objectives:
-            weights = {o: getattr(cfg, get_objective(o).weight_field, get_objective(o).default_weight)
-                       for o in self.spec.objectives}
+            weights = {o: objective_weight(cfg, get_objective(o)) for o in self.spec.objectives}
             self.aux = AuxiliaryModel(self.spec, weights, latent, self.action_dim, cfg.action_embed_dim,
                                       cfg.action_hidden_dim, cfg.transition_hidden_dim,
                                       cfg.dynamics_layernorm)

@@ -11,8 +11,10 @@ import json
 from dataclasses import dataclass
 from typing import Any
 
-from .envs import TASKS
+from .envs import TASKS, TaskSpec, get_task
 from .errors import UsageError
+from .losses import OBJECTIVES, Objective
+from .methods import MethodSpec, get_method
 from .options import option
 
 
@@ -81,6 +83,44 @@ class TrainConfig:
     progress: bool = _f(True, "Show a progress bar on stderr (plain lines each minute and each eval when it is not a terminal).", "output")
     video_every: int = _f(-1, "Evaluation videos (the first evaluation episode, 256 px, videos/eval_<step>.mp4, and TensorBoard with moviepy): -1 = at the last evaluation only; 0 = none; N > 0 = every N-th evaluation (steps 0, N*eval_every, 2N*eval_every, ...) and the last.", "output")
 
+    def validate(self) -> None:
+        """Raise UsageError on the first field that is not allowed (task and method names
+        included); a config that passes is one ``train`` runs."""
+        self.resolved()
+
+    def resolved(self) -> "TrainConfig":
+        """This config, validated, with the task's action repeat and batch size where they are 0
+        and the task's canonical name.
+
+        Raises:
+            UsageError: see ``validate``.
+        """
+        task = get_task(self.task)
+        get_method(self.method)
+        positive = ["episode_length", "frame_stack", "replay_capacity", "eval_every", "eval_episodes",
+                    "latent_dim", "hidden_dim", "target_update_freq", "actor_update_freq"]
+        for name in positive:
+            if getattr(self, name) < 1:
+                raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
+        for name in ("steps", "init_steps", "action_repeat", "batch_size", "aug_pad"):
+            if getattr(self, name) < 0:
+                raise UsageError(f"{name} must be zero or more, got {getattr(self, name)}")
+        for name in ("actor_lr", "critic_lr", "aux_lr", "alpha_lr", "init_temperature"):
+            if not getattr(self, name) > 0:
+                raise UsageError(f"{name} must be positive, got {getattr(self, name)}")
+        if self.video_every < -1:
+            raise UsageError(f"video_every must be -1 (the last evaluation only), 0 (no videos) or "
+                             f"positive (every N-th evaluation), got {self.video_every}")
+        if self.encoder_update not in ENCODER_UPDATES:
+            raise UsageError(f"encoder_update must be one of {', '.join(ENCODER_UPDATES)}, "
+                             f"got {self.encoder_update!r}")
+        cfg = dataclasses.replace(self, task=task.name, action_repeat=self.action_repeat or task.action_repeat,
+                                  batch_size=self.batch_size or task.batch_size)
+        if cfg.episode_length % cfg.action_repeat:
+            raise UsageError(f"episode_length {cfg.episode_length} is not a multiple of action_repeat "
+                             f"{cfg.action_repeat}")
+        return cfg
+
     def to_dict(self) -> dict[str, Any]:
         """Plain JSON-compatible dict of every field."""
         return dataclasses.asdict(self)
@@ -125,6 +165,36 @@ ENCODER_UPDATES = ("separate", "joint")
 LEGACY_VALUES: dict[str, Any] = {"encoder_update": "joint"}
 # fields of older versions under their new names
 RENAMED: dict[str, str] = {"encoder_lr": "aux_lr"}
+
+
+def objective_weight(cfg: TrainConfig, objective: Objective) -> float:
+    """The weight of ``objective`` in ``cfg``: its ``weight_field``, or its fixed ``default_weight``.
+
+    Raises:
+        UsageError: a ``weight_field`` that is not a TrainConfig field (a misspelt one would
+            otherwise train with a silent default).
+    """
+    if objective.weight_field is None:
+        return float(objective.default_weight)
+    if objective.weight_field not in FIELD_NAMES:
+        weights = ", ".join(n for n in FIELD_NAMES if n.endswith("_weight"))
+        raise UsageError(f"objective '{objective.name}': weight_field '{objective.weight_field}' is not a "
+                         f"TrainConfig field ({weights}); name one, or None for a fixed default_weight")
+    return float(getattr(cfg, objective.weight_field))
+
+
+def check_objectives(objectives: dict[str, Objective]) -> None:
+    """Refuse any objective whose weight field TrainConfig lacks (see ``objective_weight``)."""
+    for objective in objectives.values():
+        objective_weight(TrainConfig(), objective)
+
+
+def resolve_task_settings(cfg: TrainConfig) -> tuple[TaskSpec, MethodSpec, TrainConfig]:
+    """The task, the method and ``cfg.resolved()``: what the training loop starts from."""
+    return get_task(cfg.task), get_method(cfg.method), cfg.resolved()
+
+
+check_objectives(OBJECTIVES)  # every built-in objective's weight is a field: fail at import, not in training
 
 
 def field_docs() -> list[tuple[str, str, Any, str, str]]:

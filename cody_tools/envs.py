@@ -12,6 +12,7 @@ never sets it.
 from __future__ import annotations
 
 import difflib
+import functools
 from collections import deque
 from dataclasses import dataclass
 from typing import Any
@@ -19,7 +20,7 @@ from typing import Any
 import numpy as np
 import torch
 
-from .errors import UnknownTaskError
+from .errors import UnknownTaskError, UsageError
 
 __all__ = [
     "ALIASES",
@@ -523,3 +524,55 @@ def make_env(
         episode_length=episode_length,
         render_size=render_size,
     )
+
+
+def env_for_checkpoint(meta: dict[str, Any], *, seed: int, pixels: bool = True, render_size: int = 0) -> DMCEnv:
+    """An environment with the task settings a checkpoint's metadata records: its task, and its
+    run's frame stack, image size, action repeat and episode length (``meta["config"]``).
+
+    Args:
+        meta: the metadata of an encoder.pt or policy.pt, or of any encoder source.
+        seed: the task's seed (episodes may reseed it).
+        pixels: render frames (False: state vectors, as a state-sac policy acts on).
+        render_size: see ``make_env``.
+    """
+    c = meta["config"]
+    return make_env(meta["task"], seed=seed, pixels=pixels, frame_stack=c["frame_stack"], image_size=c["image_size"],
+                    action_repeat=c["action_repeat"], episode_length=c["episode_length"], render_size=render_size)
+
+
+# MuJoCo joint types (mjtJoint) that move one qpos and one qvel entry
+_ONE_DOF_JOINTS = {2: "slide", 3: "hinge"}
+_MULTI_DOF_JOINTS = {0: "free", 1: "ball"}
+
+
+@functools.lru_cache(maxsize=None)
+def model_joints(domain: str) -> tuple[tuple[str, str], ...]:
+    """(joint name, ``slide`` or ``hinge``) of a domain's compiled MuJoCo model, in qpos order.
+
+    Read from the model itself (``jnt_type``), for any domain of the task registry.
+
+    Raises:
+        UsageError: a domain outside the registry, or a model with a free or ball joint (several
+            qpos entries per joint, quaternions: no per-joint position or angle to name).
+    """
+    from dm_control import suite
+
+    task = next((t for t in TASKS.values() if t.domain == domain), None)
+    if task is None:
+        raise UsageError(f"domain '{domain}' has no task in the registry; known domains: "
+                         f"{', '.join(sorted({t.domain for t in TASKS.values()}))}")
+    return joints_of(suite.load(task.domain, task.task, task_kwargs={"random": 0}).physics.model, domain)
+
+
+def joints_of(model: Any, domain: str) -> tuple[tuple[str, str], ...]:
+    """(joint name, ``slide`` or ``hinge``) of a compiled MuJoCo model (see ``model_joints``)."""
+    out = []
+    for j in range(model.njnt):
+        kind = int(model.jnt_type[j])
+        if kind not in _ONE_DOF_JOINTS:
+            raise UsageError(f"domain '{domain}': joint '{model.id2name(j, 'joint')}' is a "
+                             f"{_MULTI_DOF_JOINTS.get(kind, kind)} joint; its state features (slide positions, "
+                             "hinge angles) are defined for 1-dof joints only")
+        out.append((model.id2name(j, "joint"), _ONE_DOF_JOINTS[kind]))
+    return tuple(out)

@@ -14,7 +14,7 @@ import numpy as np
 
 from .checkpoints import load_encoder
 from .encoders import load_policy
-from .envs import get_task, make_env
+from .envs import env_for_checkpoint, get_task, make_env
 from .errors import UsageError
 from .evaluate import Act, reference_act, run_episode
 from .options import option
@@ -102,20 +102,18 @@ def policy_returns(cfg: EvaluateConfig) -> Returns:
     """
     cfg.validate()
     source = env_step = None
-    pixels, settings = False, {}
     if cfg.checkpoint is not None:
         source, own = resolve_checkpoint(cfg.checkpoint)
         if cfg.policy == "own" and own is None:
             raise UsageError(f"{source} has no {POLICY} beside it to act with; use --policy random or zero")
         loaded = load_policy(own) if own is not None else load_encoder(source)
-        meta, c = loaded.meta, loaded.meta["config"]
+        meta = loaded.meta
         task, env_step = meta["task"], meta.get("env_step")
         pixels = cfg.policy == "own" and meta["arch"]["type"] != "identity"
-        settings = dict(frame_stack=c["frame_stack"], image_size=c["image_size"],
-                        action_repeat=c["action_repeat"], episode_length=c["episode_length"])
+        env = env_for_checkpoint(meta, seed=cfg.seed, pixels=pixels)
     else:
         task = get_task(cfg.task).name
-    env = make_env(task, seed=cfg.seed, pixels=pixels, **settings)
+        env = make_env(task, seed=cfg.seed, pixels=False)
     if cfg.policy == "own":
         act: Act = lambda obs: loaded.act(obs, deterministic=True)  # noqa: E731
     else:

@@ -1,8 +1,10 @@
 """Run folders: their names, their files, and their status. The one place that knows them.
 
 A run folder (what ``cody train`` writes) holds ``config.json``, ``run_info.json``,
-``train.csv``, ``eval.csv``, ``encoder.pt``, ``policy.pt``, ``snapshot.pt`` and ``videos/``. train, transfer,
-sweep, report and the analysis tools name, read and judge run folders through this module.
+``train.csv``, ``eval.csv``, ``encoder.pt``, ``policy.pt``, ``snapshot.pt``, ``tb/`` (TensorBoard),
+``videos/`` and, once a tool has analysed it, ``analysis/`` (with the rollout cache in
+``analysis/cache/``). Sweeps live under ``checkpoints/sweeps/``. train, transfer, sweep, report
+and the analysis tools name, read and judge run folders through this module.
 """
 
 from __future__ import annotations
@@ -26,6 +28,9 @@ CONFIG, RUN_INFO, TRAIN_CSV, EVAL_CSV = "config.json", "run_info.json", "train.c
 ENCODER, POLICY, SNAPSHOT = "encoder.pt", "policy.pt", "snapshot.pt"
 # evaluation videos (videos/eval_<step>.mp4) and `cody video`'s default output
 VIDEOS = "videos"
+# TensorBoard events; what the analysis tools write (tsne, markov) and their rollout cache
+TB, ANALYSIS, CACHE = "tb", "analysis", "cache"
+SWEEPS = ROOT / "sweeps"
 # what one seed of a transfer folder transferred (its source, mode and options): seed<N>/transfer.json
 TRANSFER_INFO = "transfer.json"
 TRAIN_COLUMNS = ["step", "episode", "episode_return", "wall_time", "steps_per_s"]
@@ -92,6 +97,33 @@ def encoder_file(path: str | os.PathLike) -> Path:
     return path / ENCODER if path.is_dir() else path
 
 
+def policy_file(path: str | os.PathLike) -> Path:
+    """The ``policy.pt`` of a run folder, or ``path`` itself when it is a file."""
+    path = Path(path)
+    return path / POLICY if path.is_dir() else path
+
+
+def analysis_dir(checkpoint: str | os.PathLike) -> Path:
+    """``<run folder>/analysis``: where the analysis tools write by default, for a checkpoint
+    file (encoder.pt, or an external encoder's file) or a run folder."""
+    return encoder_file(checkpoint).parent / ANALYSIS
+
+
+def rollout_cache_dir(checkpoint: str | os.PathLike) -> Path:
+    """``<run folder>/analysis/cache``: cached rollouts of a checkpoint."""
+    return analysis_dir(checkpoint) / CACHE
+
+
+def tb_dir(folder: str | os.PathLike) -> Path:
+    """``<run folder>/tb``: the run's TensorBoard events."""
+    return Path(folder) / TB
+
+
+def sweep_dir(name: str) -> Path:
+    """``checkpoints/sweeps/<name>``: a sweep's default folder."""
+    return SWEEPS / name
+
+
 def eval_video(folder: str | os.PathLike, step: int) -> Path:
     """``<run folder>/videos/eval_<step>.mp4``: the video of the evaluation at env step ``step``."""
     return Path(folder) / VIDEOS / f"eval_{step}.mp4"
@@ -106,14 +138,19 @@ def trained_or_shipped_encoder(task: str, method: str, seed: int) -> Path:
 
 
 # the folder's life -------------------------------------------------------------------------------
+def check_flags(resume: bool, force: bool) -> None:
+    """Refuse ``--resume`` with ``--force``."""
+    if resume and force:
+        raise UsageError("--resume and --force exclude each other")
+
+
 def prepare(folder: Path, resume: bool, force: bool) -> None:
     """Apply the run-folder rules: never overwrite without ``force``; resuming needs a snapshot.
 
     Raises:
         UsageError: both flags, resume without a snapshot, or an existing folder without force.
     """
-    if resume and force:
-        raise UsageError("--resume and --force exclude each other")
+    check_flags(resume, force)
     if resume:
         if not (folder / SNAPSHOT).is_file():
             raise UsageError(f"cannot resume: {folder / SNAPSHOT} does not exist")
@@ -123,6 +160,15 @@ def prepare(folder: Path, resume: bool, force: bool) -> None:
             raise UsageError(f"run folder {folder} already exists; pass --resume to continue it "
                              "or --force to replace it")
         shutil.rmtree(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+
+
+def prepare_seed_folder(folder: Path, resume: bool, force: bool) -> None:
+    """The rules for a transfer seed's folder (``seed<N>/``, holding one run folder per arm):
+    an existing one needs ``resume`` or ``force`` (each arm then applies ``prepare``'s rules)."""
+    check_flags(resume, force)
+    if folder.exists() and not (resume or force):
+        raise UsageError(f"run folder {folder} already exists; pass --resume to continue it or --force to replace it")
     folder.mkdir(parents=True, exist_ok=True)
 
 

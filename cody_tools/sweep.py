@@ -20,7 +20,6 @@ from .fileio import atomic_write_text
 from . import runs
 from .methods import METHODS
 from .options import option
-from .train import resolve_task_settings
 
 STATES = ("pending", "running", "done", "skipped", "failed")
 
@@ -48,7 +47,7 @@ class SweepConfig:
         # unknown task, method, preset, field or a bad value: an error before anything starts
         for t in self.tasks:
             for m in self.methods:
-                resolve_task_settings(make_config(self.preset, task=t, method=m, steps=self.steps, **self.overrides))
+                make_config(self.preset, task=t, method=m, steps=self.steps, **self.overrides).validate()
         if self.cpus_per_run <= 0 or self.gpus_per_run < 0:
             raise UsageError(f"--cpus-per-run must be > 0 and --gpus-per-run >= 0, got {self.cpus_per_run}, "
                              f"{self.gpus_per_run}")
@@ -93,7 +92,7 @@ def parse_seeds(text: str) -> list[int]:
 
 def default_root(cfg: SweepConfig) -> Path:
     name = f"{'+'.join(cfg.tasks)}_{'+'.join(cfg.methods)}_s{cfg.seeds[0]}-{cfg.seeds[-1]}_{cfg.preset}"
-    return Path("checkpoints") / "sweeps" / name
+    return runs.sweep_dir(name)
 
 
 def plan(cfg: SweepConfig) -> tuple[Path, list[RunSpec]]:

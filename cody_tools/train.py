@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -15,7 +16,8 @@ from torch import nn
 from .version import __version__
 from .agent import Agent
 from .checkpoints import encoder_arch, load_snapshot, save_encoder, save_policy, save_snapshot, stores_weights
-from .config import ENCODER_UPDATES, FIELD_NAMES, TrainConfig, config_from_dict, legacy_fields
+from .config import (FIELD_NAMES, PRESETS, TrainConfig, config_from_dict, legacy_fields, make_config,
+                     resolve_task_settings)
 from .device import device_name, resolve_device
 from .envs import DMCEnv, TaskSpec, get_task, make_env
 from .errors import NonFiniteLossError, UsageError
@@ -25,6 +27,7 @@ from .evaluate import evaluate, run_episode
 from .encoders import EncoderSource, open_encoder, require_renderable
 from .methods import MethodSpec, get_method
 from .metrics import MetricAccumulator
+from .options import field_default, option
 from .progress import StepProgress
 from .replay import ReplayBuffer
 from .seeding import derived_seeds, rng_state, seed_everything, set_rng_state
@@ -46,34 +49,6 @@ class TrainResult:
     eval_return: float | None
     encoder_path: Path
     policy_path: Path
-
-
-def resolve_task_settings(cfg: TrainConfig) -> tuple[TaskSpec, MethodSpec, TrainConfig]:
-    """Validate a config and fill the task's action repeat and batch size where they are 0."""
-    task, method = get_task(cfg.task), get_method(cfg.method)
-    positive = ["episode_length", "frame_stack", "replay_capacity", "eval_every", "eval_episodes",
-                "latent_dim", "hidden_dim", "target_update_freq", "actor_update_freq"]
-    for name in positive:
-        if getattr(cfg, name) < 1:
-            raise UsageError(f"{name} must be at least 1, got {getattr(cfg, name)}")
-    for name in ("steps", "init_steps", "action_repeat", "batch_size", "aug_pad"):
-        if getattr(cfg, name) < 0:
-            raise UsageError(f"{name} must be zero or more, got {getattr(cfg, name)}")
-    for name in ("actor_lr", "critic_lr", "aux_lr", "alpha_lr", "init_temperature"):
-        if not getattr(cfg, name) > 0:
-            raise UsageError(f"{name} must be positive, got {getattr(cfg, name)}")
-    if cfg.video_every < -1:
-        raise UsageError(f"video_every must be -1 (the last evaluation only), 0 (no videos) or "
-                         f"positive (every N-th evaluation), got {cfg.video_every}")
-    if cfg.encoder_update not in ENCODER_UPDATES:
-        raise UsageError(f"encoder_update must be one of {', '.join(ENCODER_UPDATES)}, got {cfg.encoder_update!r}")
-    cfg = replace(cfg, task=task.name,
-                  action_repeat=cfg.action_repeat or task.action_repeat,
-                  batch_size=cfg.batch_size or task.batch_size)
-    if cfg.episode_length % cfg.action_repeat:
-        raise UsageError(f"episode_length {cfg.episode_length} is not a multiple of action_repeat "
-                         f"{cfg.action_repeat}")
-    return task, method, cfg
 
 
 def _check_agrees(saved: TrainConfig, name: str, value: Any) -> None:
@@ -189,7 +164,7 @@ class Trainer:
         self.tb = None
         if self.cfg.tensorboard:
             from torch.utils.tensorboard import SummaryWriter
-            self.tb = SummaryWriter(str(self.run_dir / "tb"), purge_step=self.env_step + 1 if self.env_step else None)
+            self.tb = SummaryWriter(str(runs.tb_dir(self.run_dir)), purge_step=self.env_step + 1 if self.env_step else None)
         # evaluation videos go to TensorBoard too when it can show them (torch needs moviepy 1.x)
         self.tb_video = self.tb is not None and self.cfg.video_every != 0 and tensorboard_can_show_videos()
 
@@ -393,3 +368,58 @@ def train(cfg: TrainConfig, run_dir: str | Path | None = None, *, resume: bool =
         return trainer.run()
     finally:
         trainer.close()
+
+
+# `cody train` --------------------------------------------------------------------------------------
+_TRAIN_FIELDS = {f.name: f for f in dataclasses.fields(TrainConfig)}
+
+
+def _given_only(name: str, note: str = "") -> Any:
+    """A TrainConfig field as a `cody train` option that stays None unless given (so a resumed
+    run keeps what it was started with), its help and default TrainConfig's."""
+    f = _TRAIN_FIELDS[name]
+    default = "the preset's" if name == "steps" else field_default(f)
+    extra = f"; {note}" if note else ""
+    resume = "changes the run's" if name in RESUMABLE_FIELDS else "must be the run's"
+    return option(None, f"{f.metadata['help']} (default: {default}{extra}; with --resume: {resume})")
+
+
+@dataclass
+class TrainCommand:
+    """Options of ``run_train`` (and `cody train`); every other TrainConfig field goes in ``overrides``."""
+
+    task: str | None = _given_only("task")
+    method: str | None = _given_only("method", "docs/training.md, Methods")
+    seed: int | None = _given_only("seed")
+    steps: int | None = _given_only("steps")
+    preset: str = option("paper", f"One of {', '.join(PRESETS)} (paper: the paper's budget; cpu: about an hour on "
+                         "2 CPU cores; smoke: minutes); ignored with --resume.")
+    run_dir: str | None = option(None, "Run folder (default: checkpoints/<task>-<method>-seed<N>).")
+    device: str | None = _given_only("device")
+    resume: bool = option(False, "Continue an interrupted run from its snapshot, with the config it was started "
+                          "with (options given must agree, except --steps and --device).")
+    force: bool = option(False, "Replace an existing run folder.")
+    overrides: dict = option({}, "The other TrainConfig fields given (the CLI's config options).", cli=False)
+
+    def given(self) -> dict[str, Any]:
+        """Every TrainConfig field given, by name."""
+        named = dict(task=self.task, method=self.method, seed=self.seed, steps=self.steps, device=self.device)
+        return {k: v for k, v in {**named, **(self.overrides or {})}.items() if v is not None}
+
+    def validate(self) -> None:
+        """Raise UsageError on both --resume and --force (``run_train`` checks the rest)."""
+        runs.check_flags(self.resume, self.force)
+
+
+def run_train(cmd: TrainCommand) -> TrainResult:
+    """`cody train`: a new run from ``cmd.preset`` and the fields given, or ``--resume`` of a run
+    folder with its saved config (fields given must agree, except the resumable ones)."""
+    cmd.validate()
+    given = cmd.given()
+    if not cmd.resume:
+        return train(make_config(cmd.preset, **given), cmd.run_dir, force=cmd.force)
+    named = {k: given.get(k, field_default(_TRAIN_FIELDS[k])) for k in ("task", "method", "seed")}
+    folder = Path(cmd.run_dir) if cmd.run_dir else runs.run_dir(get_task(named["task"]).name, named["method"],
+                                                                named["seed"])
+    runs.prepare(folder, resume=True, force=cmd.force)  # a snapshot to resume from
+    return train(resume_config(folder, given), folder, resume=True)

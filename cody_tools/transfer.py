@@ -13,7 +13,7 @@ from .methods import METHODS, trained_as
 from .errors import UsageError
 from .analysis.plots import mean_band, new_figure, save_figure
 from . import runs
-from .train import resolve_task_settings, train
+from .train import train
 
 # the paper's pairs (section "Generalization")
 PAPER_PAIRS = (("cartpole-balance", "cartpole-swingup"), ("walker-walk", "walker-run"),
@@ -58,10 +58,9 @@ class TransferConfig:
         """Raise UsageError on the first bad option (tasks, baseline, preset, training fields)."""
         get_task(self.src), get_task(self.dst)
         check_baseline(self.baseline)
-        resolve_task_settings(make_config(self.preset, task=self.dst, method="pixel-sac", steps=self.steps,
-                                          **(self.overrides or {})))
-        if self.resume and self.force:
-            raise UsageError("--resume and --force exclude each other")
+        make_config(self.preset, task=self.dst, method="pixel-sac", steps=self.steps,
+                    **(self.overrides or {})).validate()
+        runs.check_flags(self.resume, self.force)
 
 
 @dataclass
@@ -142,9 +141,7 @@ def run_transfer(cfg: TransferConfig) -> TransferResult:
     frozen = replace(base, **nets, encoder_init=str(ckpt.resolve()), freeze_encoder=not cfg.finetune)
     arm = {a: runs.transfer_arm(run_dir, cfg.seed, a) for a in ("transfer", "baseline")}
     seed_dir = arm["transfer"].parent
-    if seed_dir.exists() and not (cfg.resume or cfg.force):
-        raise UsageError(f"run folder {seed_dir} already exists; pass --resume to continue it or --force to replace it")
-    seed_dir.mkdir(parents=True, exist_ok=True)
+    runs.prepare_seed_folder(seed_dir, cfg.resume, cfg.force)
     source_method = trained_as({**enc.meta.get("config", {}), "method": enc.meta["method"]})
     runs.write_json(seed_dir, runs.TRANSFER_INFO, {
         "transfer": asdict(cfg), "checkpoint": str(ckpt), "source_task": src, "source_method": source_method,

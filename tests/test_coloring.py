@@ -84,3 +84,19 @@ def test_tsne_colours_by_a_state_variable(smoke_run, tmp_path):
     one_line_error(runner.invoke(app, args + ["--color-by", "right_hip angle", "--out", str(tmp_path / "b")]),
                    "cartpole-swingup has no colouring 'right_hip angle'", "pole angle")
     one_line_error(runner.invoke(app, args + ["--color-by", "hue"]), "unknown colouring 'hue'")
+
+
+def test_a_domain_missing_from_the_table_is_read_from_its_model(monkeypatch):
+    from dm_control import suite
+
+    from cody_tools.analysis import coloring
+    from cody_tools.envs import joints_of, model_joints
+    from cody_tools.errors import UsageError
+
+    monkeypatch.delitem(coloring.DOMAIN_JOINTS, "reacher")
+    assert coloring.domain_joints("reacher") == model_joints("reacher") == (("shoulder", "hinge"), ("wrist", "hinge"))
+    assert "shoulder angle" in coloring.colorings_for("reacher-easy")
+    # a model with a free joint (a quaternion in qpos) has no per-joint feature: refused in one line
+    with pytest.raises(UsageError, match="joint 'root' is a free joint") as err:
+        joints_of(suite.load("humanoid", "stand").physics.model, "humanoid")
+    assert "\n" not in str(err.value)

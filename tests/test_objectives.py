@@ -27,8 +27,8 @@ def test_built_in_objectives_declare_what_they_need():
 
 
 def test_a_registered_toy_objective_trains_in_a_smoke_update(monkeypatch):
-    # a head of its own, the action encoder's embedding, and a weight with no config field
-    toy = Objective("toy", "toy_weight", second_view=False, dynamics=True, default_weight=0.5,
+    # a head of its own, the action encoder's embedding, and a fixed weight (no config field)
+    toy = Objective("toy", None, second_view=False, dynamics=True, default_weight=0.5,
                     make_head=lambda latent, embed: nn.Linear(latent + embed, 1),
                     loss=lambda head, x: head(torch.cat([x.z1, x.c], 1)).pow(2).mean())
     monkeypatch.setitem(OBJECTIVES, "toy", toy)
@@ -53,3 +53,24 @@ def test_unknown_objective_is_a_usage_error():
     with pytest.raises(Exception, match="unknown objective 'nope'; known objectives: tmi, mvmi, pred, curl"):
         losses.get_objective("nope")
     assert methods.get_method("cody").uses_dynamics and not methods.get_method("curl").uses_dynamics
+
+
+def test_a_misspelt_weight_field_is_refused_not_trained_at_a_default(monkeypatch):
+    from cody_tools.config import check_objectives
+    from cody_tools.errors import UsageError
+
+    typo = Objective("typo", "tmi_wieght", second_view=False, dynamics=False,
+                     make_head=lambda latent, embed: None, loss=lambda head, x: x.z1.sum())
+    with pytest.raises(UsageError, match="objective 'typo': weight_field 'tmi_wieght' is not a TrainConfig field"):
+        check_objectives({"typo": typo})  # what importing cody_tools.config runs on the built-in objectives
+    monkeypatch.setitem(OBJECTIVES, "typo", typo)
+    monkeypatch.setitem(METHODS, "typo-method", MethodSpec("typo-method", ("typo",), False, "a misspelt weight"))
+    with pytest.raises(UsageError, match="tmi_wieght"):
+        Agent(make_config("paper", method="typo-method", **TINY_NETS), (9, 84, 84), 2)
+
+
+def test_objectives_are_listed_once_in_creation_order():
+    from cody_tools.losses import curl, mvmi, pred, tmi
+
+    assert list(OBJECTIVES) == ["tmi", "mvmi", "pred", "curl"]
+    assert [OBJECTIVES[n] for n in OBJECTIVES] == [m.OBJECTIVE for m in (tmi, mvmi, pred, curl)]

@@ -7,7 +7,7 @@ import re
 
 import numpy as np
 
-from ..envs import TASKS, get_task
+from ..envs import TASKS, get_task, model_joints
 from ..errors import UsageError
 from .rollouts import Rollouts
 
@@ -16,7 +16,8 @@ LABELS = {"reward": "reward", "step": "step in episode", "episode": "episode",
           "action": "|action|", "qvel": "|qvel| (joint speed)"}
 
 # each domain's joints in qpos order, as its MuJoCo model has them (every one is a 1-dof slide or
-# hinge, so joint i is qpos[i] and qvel[i]); tests/test_coloring.py checks this against the models
+# hinge, so joint i is qpos[i] and qvel[i]), with readable names; tests/test_coloring.py checks
+# this against the models. A domain missing here is read from its model (``domain_joints``).
 DOMAIN_JOINTS: dict[str, tuple[tuple[str, str], ...]] = {
     "cartpole": (("cart", "slide"), ("pole", "hinge")),            # model joints: slider, hinge_1
     "walker": (("rootz", "slide"), ("rootx", "slide"), ("rooty", "hinge"), ("right_hip", "hinge"),
@@ -34,6 +35,16 @@ MODEL_JOINT_NAMES = {"cartpole": {"cart": "slider", "pole": "hinge_1"}}
 _INDEXED = re.compile(r"^(qpos|qvel)\[(\d+)\]$")
 
 
+def domain_joints(domain: str) -> tuple[tuple[str, str], ...]:
+    """(joint, ``slide`` or ``hinge``) of a domain in qpos order: the table's readable names, or,
+    for a domain it lacks, the joints of its compiled MuJoCo model (``envs.model_joints``).
+
+    Raises:
+        UsageError: a domain whose model has a free or ball joint (no per-joint feature).
+    """
+    return DOMAIN_JOINTS[domain] if domain in DOMAIN_JOINTS else model_joints(domain)
+
+
 def state_colorings(domain: str) -> dict[str, tuple[str, int]]:
     """Name -> (``qpos`` or ``qvel``, index) of a domain's state variables.
 
@@ -41,7 +52,7 @@ def state_colorings(domain: str) -> dict[str, tuple[str, int]]:
     and ``<joint> angular velocity``; e.g. cartpole's ``cart position`` and ``pole angle``.
     """
     out: dict[str, tuple[str, int]] = {}
-    for i, (joint, kind) in enumerate(DOMAIN_JOINTS.get(domain, ())):
+    for i, (joint, kind) in enumerate(domain_joints(domain)):
         pos, vel = ("position", "velocity") if kind == "slide" else ("angle", "angular velocity")
         out[f"{joint} {pos}"] = ("qpos", i)
         out[f"{joint} {vel}"] = ("qvel", i)
@@ -66,7 +77,7 @@ def _state_variable(coloring: str, domain: str) -> tuple[str, int] | None:
     if named:
         return named
     m = _INDEXED.match(coloring)
-    if m and int(m.group(2)) < len(DOMAIN_JOINTS.get(domain, ())):
+    if m and int(m.group(2)) < len(domain_joints(domain)):
         return m.group(1), int(m.group(2))
     return None
 
@@ -87,7 +98,7 @@ def check_coloring(coloring: str, task: str | None = None) -> None:
                          f"or {state_help()}")
     domain = get_task(task).domain
     if _state_variable(coloring, domain) is None:
-        n = len(DOMAIN_JOINTS.get(domain, ()))
+        n = len(domain_joints(domain))
         indexed = f", qpos[0..{n - 1}], qvel[0..{n - 1}]" if n else ""
         raise UsageError(f"{task} has no colouring '{coloring}'; choose one of: "
                          f"{', '.join(colorings_for(task))}{indexed}")

@@ -16,8 +16,8 @@ from ..errors import UsageError
 from ..fileio import atomic_write_text
 from ..options import option
 from ..palette import REFERENCE_COLOR, method_color
-from ..runs import encoder_file
-from .coloring import DOMAIN_JOINTS
+from ..runs import analysis_dir, encoder_file
+from .coloring import domain_joints
 from .markov import ACTIONS_ONLY, HISTORIES, ORACLE, MarkovData, Measures, episodes_for, measure, split_episodes
 from .plots import new_figure, save_figure
 from .regress import MODELS
@@ -122,11 +122,10 @@ def _own_model_predictions(enc: EncoderSource, z: np.ndarray, actions: np.ndarra
 
 def _joints(task: str, nq: int) -> tuple[tuple[str, str], ...]:
     domain = get_task(task).domain
-    joints = DOMAIN_JOINTS.get(domain)
-    if joints is None or len(joints) != nq:
-        known = ", ".join(sorted(DOMAIN_JOINTS))
-        raise UsageError(f"task {task}: its state features are unknown (domain '{domain}' with {nq} positions); "
-                         f"cody markov knows the domains {known}")
+    joints = domain_joints(domain)  # the domain's table, or its MuJoCo model's joint types
+    if len(joints) != nq:
+        raise UsageError(f"task {task}: its state features are unknown for {nq} positions (the domain "
+                         f"'{domain}' has {len(joints)} joints)")
     return joints
 
 
@@ -136,7 +135,7 @@ def probe_positions(qpos: np.ndarray, task: str) -> np.ndarray:
     cartpole reach 15 turns) makes the raw angle unreadable by any encoder.
 
     Raises:
-        UsageError: a task whose joints are not known (no way to tell hinges from slides).
+        UsageError: a task whose model has a free or ball joint (no per-joint angle to read).
     """
     cols = []
     for i, (_, kind) in enumerate(_joints(task, qpos.shape[1])):
@@ -236,7 +235,7 @@ def run_markov(cfg: MarkovConfig) -> MarkovResult:
     result = MarkovResult()
     for group in _group_by_task(paths).values():
         _measure_task(group, cfg, result)
-    out = Path(cfg.out) if cfg.out else paths[0].parent / "analysis"
+    out = Path(cfg.out) if cfg.out else analysis_dir(paths[0])
     doc = {"rows": result.rows, "paired": result.paired}
     result.json_path = atomic_write_text(out / "markov.json", json.dumps(doc, indent=2) + "\n")
     result.png_path = markov_png(result.rows, out / "markov.png")

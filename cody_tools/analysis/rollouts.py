@@ -18,11 +18,11 @@ import torch
 
 from ..encoders import EncoderSource, load_policy, open_encoder, require_pixels, require_renderable
 from ..encoders import rollout_source as _rollout_index
-from ..envs import DMCEnv, make_env
+from ..envs import DMCEnv, env_for_checkpoint
 from ..errors import UsageError
 from ..fileio import atomic_write_bytes, file_digest
 from ..progress import StepProgress
-from ..runs import POLICY, encoder_file
+from ..runs import POLICY, encoder_file, policy_file, rollout_cache_dir
 
 POLICIES = ("trained", "random")
 CACHE_VERSION = 2  # 2: each episode seeded on its own (episode_seeds)
@@ -57,12 +57,6 @@ class Rollouts:
     def from_npz(cls, path: Path) -> "Rollouts":
         with np.load(path, allow_pickle=False) as data:
             return cls(**{f.name: data[f.name] for f in fields(cls)})
-
-
-def policy_file(path: str | os.PathLike) -> Path:
-    """The ``policy.pt`` of a run folder, or ``path`` itself when it is a file."""
-    path = Path(path)
-    return path / POLICY if path.is_dir() else path
 
 
 def check_policy(policy: str | None) -> None:
@@ -163,7 +157,7 @@ def cache_path(encoder: Path | EncoderSource, policy: Path | None, episodes: int
     if policy is not None:
         key += file_digest(policy)
     digest = hashlib.sha256(f"{key}-{name}-{episodes}-{seed}-v{CACHE_VERSION}".encode()).hexdigest()[:16]
-    return encoder_path.parent / "analysis" / "cache" / f"rollouts-{name}-{episodes}ep-seed{seed}-{digest}.npz"
+    return rollout_cache_dir(encoder_path) / f"rollouts-{name}-{episodes}ep-seed{seed}-{digest}.npz"
 
 
 Act = Callable[[np.ndarray], np.ndarray]
@@ -214,9 +208,7 @@ def _load_actor(policy: Path | None, enc: EncoderSource, path: Path) -> Act | No
 
 def _rollout_env(enc: EncoderSource) -> DMCEnv:
     """An environment with the checkpoint's task settings; each episode reseeds it."""
-    cfg = enc.meta["config"]
-    return make_env(enc.task, seed=0, frame_stack=cfg["frame_stack"], image_size=cfg["image_size"],
-                    action_repeat=cfg["action_repeat"], episode_length=cfg["episode_length"])
+    return env_for_checkpoint(enc.meta, seed=0)
 
 
 def _run_episode(env: DMCEnv, enc: EncoderSource, act: Act | None, seed: int, episode: int) -> dict[str, np.ndarray]:

@@ -12,7 +12,7 @@ import numpy as np
 from ..encoders import open_encoder
 from ..errors import UsageError
 from ..fileio import atomic_write_bytes
-from ..runs import encoder_file
+from ..runs import analysis_dir, encoder_file
 from .coloring import COLORINGS, check_coloring, color_label, color_values, state_help
 from .grid import grid_snap
 from .plots import grid_image, save_png, scatter_png
@@ -109,7 +109,7 @@ def run_tsne(cfg: TsneConfig) -> TsneResult:
     latents = rollouts.latents[idx]
     coords = embed(latents, cfg.perplexity, cfg.seed)
     cells = grid_snap(coords, rows, cols)
-    out = Path(cfg.out) if cfg.out else path.parent / "analysis"
+    out = Path(cfg.out) if cfg.out else analysis_dir(path)
     values, label = color_values(rollouts, cfg.color, task)[idx], color_label(cfg.color, task)
     grid_png = save_png(grid_image(rollouts.frames[idx], cells, rows, cols, cfg.cell_px), out / "tsne_grid.png")
     title = f"t-SNE of {len(idx)} latents ({source.name}), colour: {label}"

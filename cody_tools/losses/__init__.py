@@ -1,15 +1,14 @@
 """Auxiliary objectives, one file each; they know tensors, not agents or environments.
 
-Every module here that defines ``OBJECTIVE`` (an ``Objective``) is found by ``OBJECTIVES``:
-adding an objective means adding its file and naming it in a method (``methods.METHODS``).
+Each objective's module defines ``OBJECTIVE`` (an ``Objective``); ``OBJECTIVES`` lists them.
+Adding an objective means adding its file, naming its module below, and naming it in a method
+(``methods.METHODS``).
 """
 
 from __future__ import annotations
 
-import importlib
-import pkgutil
-
 from ..errors import UsageError
+from . import curl, mvmi, pred, tmi
 from .curl import CurlInfoNCE, curl_loss
 from .infonce import bilinear_scores, info_nce
 from .mvmi import MultiViewInfoNCE, mvmi_loss
@@ -17,21 +16,9 @@ from .objective import AuxInputs, Objective
 from .pred import prediction_loss
 from .tmi import TemporalInfoNCE, tmi_loss
 
-# parameters are created in this order (the optimiser state of older snapshots depends on it)
-_FIRST = ("tmi", "mvmi", "pred", "curl")
-
-
-def _discover() -> dict[str, Objective]:
-    found = {}
-    for info in pkgutil.iter_modules(__path__):
-        obj = getattr(importlib.import_module(f"{__name__}.{info.name}"), "OBJECTIVE", None)
-        if isinstance(obj, Objective):
-            found[obj.name] = obj
-    order = [n for n in _FIRST if n in found] + sorted(set(found) - set(_FIRST))
-    return {n: found[n] for n in order}
-
-
-OBJECTIVES: dict[str, Objective] = _discover()
+# in this order the auxiliary parameters are created (the optimiser state of older snapshots
+# depends on it)
+OBJECTIVES: dict[str, Objective] = {m.OBJECTIVE.name: m.OBJECTIVE for m in (tmi, mvmi, pred, curl)}
 
 
 def get_objective(name: str) -> Objective:
