@@ -12,8 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .checkpoints import load_encoder
-from .encoders import load_policy
+from .encoders import load_policy, open_encoder
 from .envs import env_for_checkpoint, get_task, make_env
 from .errors import UsageError
 from .evaluate import Act, reference_act, run_episode
@@ -106,7 +105,7 @@ def policy_returns(cfg: EvaluateConfig) -> Returns:
         source, own = resolve_checkpoint(cfg.checkpoint)
         if cfg.policy == "own" and own is None:
             raise UsageError(f"{source} has no {POLICY} beside it to act with; use --policy random or zero")
-        loaded = load_policy(own) if own is not None else load_encoder(source)
+        loaded = load_policy(own) if own is not None else open_encoder(source)
         meta = loaded.meta
         task, env_step = meta["task"], meta.get("env_step")
         pixels = cfg.policy == "own" and meta["arch"]["type"] != "identity"

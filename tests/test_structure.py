@@ -89,3 +89,16 @@ def test_the_pattern_catches_what_it_is_for():
                  'arch["type"] == "external"', 'encoder.__class__.__name__ == "AdaptedEncoder"',
                  'if src.kind == "cody":', 'isinstance(enc, ExportSource)'):
         assert KIND_CHECKS.search(line), line
+
+
+def test_configs_are_checked_by_config_py_not_by_the_training_loop():
+    import pytest
+
+    from cody_tools.config import TrainConfig
+    from cody_tools.errors import UsageError
+
+    for name in ("sweep.py", "transfer.py"):
+        assert "resolve_task_settings" not in (PACKAGE / name).read_text(), name
+    with pytest.raises(UsageError, match="batch_size must be zero or more, got -1"):
+        TrainConfig(batch_size=-1).validate()
+    assert TrainConfig(task="cartpole-balance").resolved().action_repeat == 8

@@ -130,8 +130,9 @@ def collect_shared(paths: list[Path], policy: str | None, *, episodes: int, seed
     ``workers`` processes (see ``collect``; the rollouts do not depend on it)."""
     source = rollout_source(paths, sources)
     chosen, warning = rollout_policy([source] + [p for p in paths if p != source], policy)
+    opened = sources[paths.index(source)] if sources is not None else None
     rollouts = collect(source, episodes=episodes, policy="random" if chosen is None else str(chosen),
-                       seed=seed, show_progress=show_progress, workers=workers)
+                       seed=seed, show_progress=show_progress, workers=workers, source=opened)
     return SharedRollouts(rollouts, source, chosen, warning)
 
 
@@ -277,7 +278,8 @@ def _run_in_workers(path: Path, policy: Path | None, episodes: int, seed: int, w
 
 
 def collect(checkpoint: str | os.PathLike, *, episodes: int = 5, policy: str | None = None, seed: int = 0,
-            use_cache: bool = True, show_progress: bool = True, workers: int = 1) -> Rollouts:
+            use_cache: bool = True, show_progress: bool = True, workers: int = 1,
+            source: EncoderSource | None = None) -> Rollouts:
     """Run episodes of the checkpoint's task and return every step with its latent.
 
     Episode k is seeded by ``episode_seeds(seed, k)`` alone and torch runs on one thread
@@ -296,6 +298,7 @@ def collect(checkpoint: str | os.PathLike, *, episodes: int = 5, policy: str | N
         show_progress: show a progress bar over episodes.
         workers: processes rolling out episodes (at most ``episodes``); 1 rolls out in this
             process, more start spawned workers that each load the encoder and the policy.
+        source: ``checkpoint`` already opened (``encoders.open_encoder``), so it is not opened again.
 
     Raises:
         CheckpointError: not a readable cody checkpoint.
@@ -306,7 +309,7 @@ def collect(checkpoint: str | os.PathLike, *, episodes: int = 5, policy: str | N
     if episodes < 1:
         raise UsageError(f"episodes must be at least 1, got {episodes}")
     check_workers(workers)
-    enc = open_encoder(path)
+    enc = source if source is not None else open_encoder(path)
     require_pixels(enc, path)
     require_renderable(enc, path)
     policy = resolve_policy(path, policy)

@@ -102,7 +102,7 @@ def run_tsne(cfg: TsneConfig) -> TsneResult:
     task = source.task
     check_coloring(cfg.color, task)
     rollouts = collect(path, episodes=cfg.episodes, policy=cfg.policy, seed=cfg.seed,
-                       show_progress=cfg.show_progress)
+                       show_progress=cfg.show_progress, source=source)
     idx = sample_evenly(len(rollouts), cfg.points)
     if cfg.perplexity <= 0 or cfg.perplexity >= len(idx):
         raise UsageError(f"perplexity must be in (0, {len(idx)}) for {len(idx)} points, got {cfg.perplexity}")
