@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+import json
 import math
 from collections import defaultdict
 from dataclasses import dataclass, field
@@ -16,7 +17,7 @@ from .analysis.plots import mean_band, new_figure, save_figure
 from .analysis.rl_stats import Estimate, iqm, last_mean, probability_of_improvement
 from .fileio import atomic_write_text
 from . import runs as run_files
-from .config import preset_of
+from .config import PRESETS, legacy_fields, preset_of
 from .envs import TASKS
 from .methods import METHODS, trained_as
 from .options import option
@@ -154,11 +155,48 @@ def _color_method(cfg: dict, path: Path) -> str:
     return base_label(method.split("[")[0])
 
 
+# config fields that only say what a run writes or where it ran, never what it learns: seeds of
+# one arm may differ in them and still pool
+OUTPUT_ONLY = frozenset({"seed", "progress", "tensorboard", "video_every", "device"})
+PRESET_FIELDS = frozenset(k for values in PRESETS.values() for k in values) - {"steps"}
+# fields read only by auxiliary objectives and their dynamics model: no setting of a method
+# without objectives (pixel-sac, rad, state-sac, a frozen transfer's heads)
+AUX_FIELDS = frozenset({"aux_lr", "encoder_update", "action_embed_dim", "action_hidden_dim",
+                        "transition_hidden_dim", "dynamics_layernorm", "transition_tau",
+                        "mvmi_weight", "tmi_weight", "pred_weight", "curl_weight"})
+
+
+def pooled_config(cfg: dict) -> dict[str, str]:
+    """What must be equal for two runs to be seeds of one arm: every config field (a field the
+    config predates at its legacy value) except ``OUTPUT_ONLY``, and ``AUX_FIELDS`` for a run
+    that trains no auxiliary objective; values as JSON, and the encoder a transfer loaded as its
+    folder's name (one encoder, copied to two machines, is one source)."""
+    full = {**legacy_fields(cfg), **cfg}
+    if "encoder_lr" in full and "aux_lr" not in full:   # the old name of aux_lr
+        full["aux_lr"] = full.pop("encoder_lr")
+    method = METHODS.get(full.get("method", ""))
+    trains_aux = method is None or bool(method.objectives)
+    if full.get("encoder_init") and full.get("freeze_encoder", True):
+        trains_aux = False   # frozen: only the new heads learn
+    skip = OUTPUT_ONLY | (frozenset() if trains_aux else AUX_FIELDS)
+    out = {k: json.dumps(v, sort_keys=True) for k, v in full.items() if k not in skip}
+    if out.pop("encoder_init", None) is not None and full["encoder_init"]:
+        out["encoder"] = Path(full["encoder_init"]).parent.name
+    return out
+
+
+def config_differences(configs: list[dict]) -> list[str]:
+    """The ``pooled_config`` fields in which the given configs differ (missing counts as a value)."""
+    views = [pooled_config(c) for c in configs]
+    keys = sorted({k for v in views for k in v})
+    return [k for k in keys if len({v.get(k, "-") for v in views}) > 1]
+
+
 def _signature(cfg: dict) -> dict[str, str]:
-    """The settings beside the method label that make two runs different experiments."""
+    """The settings beside the method label that make two runs different experiments: the preset
+    by name, and every other ``pooled_config`` field on its own."""
     sig = {"preset": preset_of(cfg)}
-    if cfg.get("method") in METHODS and METHODS[cfg["method"]].objectives:
-        sig["aux_lr"] = str(cfg.get("aux_lr", cfg.get("encoder_lr", "?")))
+    sig.update({k: v for k, v in pooled_config(cfg).items() if k not in PRESET_FIELDS | {"method", "task"}})
     return sig
 
 

@@ -203,11 +203,13 @@ def test_report_pools_transfer_seeds_whatever_their_source_folder(tmp_path):
     finals = {1: 700.0, 2: 760.0, 3: 610.0}
     # three seeds, each from its own source run: one records its source in transfer.json, one
     # points at a source folder holding config.json, one only at a folder named <task>-<method>-seed<N>
-    src2 = tmp_path / "elsewhere" / "my-source"
+    # and all three name one encoder: folders of the same name (one source run copied to two machines)
+    src2 = tmp_path / "elsewhere" / "cartpole-balance-cody-seed3"
     src2.mkdir(parents=True)
     (src2 / "config.json").write_text(json.dumps({"task": "cartpole-balance", "method": "cody",
                                                   "encoder_update": "separate"}))
-    sources = {1: tmp_path / "gone" / "anything", 2: src2, 3: tmp_path / "gone" / "cartpole-balance-cody-seed3"}
+    sources = {1: tmp_path / "gone1" / "cartpole-balance-cody-seed3", 2: src2,
+               3: tmp_path / "gone" / "cartpole-balance-cody-seed3"}
     infos = {1: {"source_task": "cartpole-balance", "source_method": "cody"}, 2: None, 3: None}
     for seed in (1, 2, 3):
         write_transfer_seed(root / "transfer-cartpole", seed, [(0, 100), (100_000, finals[seed])],
@@ -220,9 +222,15 @@ def test_report_pools_transfer_seeds_whatever_their_source_folder(tmp_path):
     (old_src / "config.json").write_text(json.dumps({"task": "cartpole-balance", "method": "cody"}))
     write_transfer_seed(root / "old", 1, [(0, 100), (100_000, 500)], [(0, 20), (100_000, 260)], old_src, None)
     write_run(root, "cartpole-swingup", "pixel-sac", 1, [(0, 10), (100_000, 300)])  # from scratch
+    # another CoDy encoder: its seeds compare that encoder, so they get their own row
+    write_transfer_seed(root / "other-source", 1, [(0, 100), (100_000, 400)], [(0, 20), (100_000, 270)],
+                        tmp_path / "gone" / "cartpole-balance-cody-seed4", None)
     res = make_report(root, [100_000], tmp_path / "out")
     table = {r["method"]: r for r in rows(res.table_csv)}
-    frozen = table["transfer[frozen cody from cartpole-balance]"]
+    seed3 = "transfer[frozen cody from cartpole-balance] [encoder=cartpole-balance-cody-seed3]"
+    seed4 = "transfer[frozen cody from cartpole-balance] [encoder=cartpole-balance-cody-seed4]"
+    assert table[seed4]["mean"] == "400.0"
+    frozen = table[seed3]
     vals = list(finals.values())
     mean = sum(vals) / 3
     assert frozen["n_seeds"] == "3"
@@ -230,9 +238,9 @@ def test_report_pools_transfer_seeds_whatever_their_source_folder(tmp_path):
     assert float(frozen["se"]) == pytest.approx(math.sqrt(sum((v - mean) ** 2 for v in vals) / 2 / 3))
     assert table["transfer[finetuned cody from cartpole-balance]"]["n_seeds"] == "1"
     assert table["transfer[frozen cody[joint] from cartpole-balance]"]["mean"] == "500.0"
-    assert float(table["pixel-sac (transfer baseline)"]["mean"]) == pytest.approx((201 + 202 + 203 + 250 + 260) / 5)
+    assert float(table["pixel-sac (transfer baseline)"]["mean"]) == pytest.approx((201 + 202 + 203 + 250 + 260 + 270) / 6)
     assert table["pixel-sac"]["mean"] == "300.0"
-    assert set(table) == {"transfer[frozen cody from cartpole-balance]", "transfer[finetuned cody from cartpole-balance]",
+    assert set(table) == {seed3, seed4, "transfer[finetuned cody from cartpole-balance]",
                           "transfer[frozen cody[joint] from cartpole-balance]", "pixel-sac (transfer baseline)",
                           "pixel-sac"}
 
@@ -253,6 +261,28 @@ def test_report_never_pools_runs_of_different_settings(tmp_path):
     assert labels == {"cody [aux_lr=0.001, preset=cpu]": 2, "cody [aux_lr=0.0003, preset=cpu]": 1,
                       "cody [aux_lr=0.001, preset=custom]": 1, "pixel-sac": 2}
     assert res.table_md.read_text().count("784 +- 18") == 3  # the paper's CoDy row beside each
+
+
+def test_report_splits_seeds_that_differ_in_any_setting_but_outputs(tmp_path):
+    root = tmp_path / "runs"
+    evals = [(0, 10), (100_000, 500)]
+    write_run(root, "cartpole-swingup", "cody", 1, evals, amp=True, progress=True)
+    write_run(root, "cartpole-swingup", "cody", 2, evals, amp=True, progress=False, video_every=-1)
+    write_run(root, "cartpole-swingup", "cody", 3, evals, amp=False)
+    labels = {r["method"]: int(r["n_seeds"]) for r in rows(make_report(root, [100_000], tmp_path / "o").table_csv)}
+    assert labels == {"cody [amp=true]": 2, "cody [amp=false]": 1}
+
+
+@pytest.mark.parametrize("folder", ["transfer-cartpole", "transfer-walker", "markov-cartpole"])
+def test_shipped_rows_pool_only_seeds_of_one_config(folder):
+    from cody_tools.report import config_differences, find_runs
+
+    groups: dict = {}
+    for run in find_runs(Path(__file__).resolve().parents[1] / "docs" / "results" / folder):
+        groups.setdefault((run.task, run.method), []).append(json.loads((run.path / "config.json").read_text()))
+    assert groups
+    for key, configs in groups.items():
+        assert config_differences(configs) == [], key
 
 
 @pytest.mark.parametrize("folder, at, curves", [
