@@ -50,7 +50,7 @@ SMALL_FILES = ("config.json", "eval.csv", "train.csv", "run_info.json")
 def machine() -> dict:
     """Where the numbers were measured."""
     return {"cpu": platform.processor() or platform.machine(), "cores": os.cpu_count(),
-            "torch_threads": torch.get_num_threads(), "load_average_at_start": list(os.getloadavg()),
+            "torch_threads": torch.get_num_threads(), "load_average": list(os.getloadavg()),
             "torch": torch.__version__, "cody_tools": cody_tools.__version__}
 
 
@@ -64,6 +64,7 @@ def run_sb3(steps: int, seed: int, eval_every: int, episodes: int, out: Path) ->
     env = cg.make(TASK, encoder=ENCODER)
     eval_env = cg.make(TASK, encoder=ENCODER)
     repeat = env.unwrapped.action_repeat
+    at_start = machine()
     start = time.perf_counter()
     model = SAC("MlpPolicy", env, seed=seed, learning_starts=INIT_STEPS // repeat, verbose=0, device="cpu",
                 **SB3_SAC)
@@ -83,7 +84,8 @@ def run_sb3(steps: int, seed: int, eval_every: int, episodes: int, out: Path) ->
     config = {"task": TASK, "encoder": str(ENCODER.relative_to(ROOT)), "steps": steps, "seed": seed,
               "agent_steps": steps // repeat, "learning_starts": INIT_STEPS // repeat, "sac": SB3_SAC,
               "eval_every": eval_every, "eval_episodes": episodes, "eval_seed": eval_seed,
-              "stable_baselines3": stable_baselines3.__version__, "wall_seconds": round(wall, 1), **machine()}
+              "stable_baselines3": stable_baselines3.__version__, "wall_seconds": round(wall, 1), "machine_at_start": at_start,
+              "load_average_at_end": list(os.getloadavg())}
     (out / "sb3" / "config.json").write_text(json.dumps(config, indent=2, default=str) + "\n")
     return wall
 
@@ -95,6 +97,7 @@ def run_cody_transfer(steps: int, seed: int, eval_every: int, episodes: int, out
                              seed=seed, baseline="none", run_dir=tmp, progress=False,
                              overrides={"eval_every": eval_every, "eval_episodes": episodes,
                                         "tensorboard": False, "video_every": 0})
+        at_start = machine()
         start = time.perf_counter()
         run_transfer(cfg)
         wall = time.perf_counter() - start
@@ -105,7 +108,8 @@ def run_cody_transfer(steps: int, seed: int, eval_every: int, episodes: int, out
             shutil.copy(seed_dir / "transfer" / name, dest / name)
         shutil.copy(seed_dir / "transfer.json", dest / "transfer.json")
     info = json.loads((dest / "run_info.json").read_text())
-    info.update({"script_wall_seconds": round(wall, 1), "script_machine": machine()})
+    info.update({"script_wall_seconds": round(wall, 1), "script_machine_at_start": at_start,
+                 "script_load_average_at_end": list(os.getloadavg())})
     (dest / "run_info.json").write_text(json.dumps(info, indent=2, sort_keys=True, default=str) + "\n")
     return wall
 
