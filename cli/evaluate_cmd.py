@@ -6,7 +6,7 @@ import json
 
 import typer
 
-from cody_tools.policy_returns import EvaluateConfig, policy_returns
+from cody_tools.evaluate import EvaluateConfig, policy_returns
 
 from .common import config_command
 

@@ -1,57 +1,126 @@
-"""Evaluation: mean return of deterministic episodes on a separate environment."""
+"""`cody evaluate`: the return of a trained policy, or of a reference policy (random, zero), on a task.
+
+The reference policies give the floor a trained agent is read against: uniform random actions,
+and zero actions (for walker, falling and lying still). They need no pixels, so they run on the
+state environment: the physics and the rewards are the same, and no frame is rendered.
+"""
 
 from __future__ import annotations
 
-from typing import Callable
+from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 
-from .envs import DMCEnv, Step
+from .encoders import load_policy, open_encoder
+from .envs import env_for_checkpoint, get_task, make_env
+from .errors import UsageError
+from .episodes import Act, reference_act, run_episode
+from .options import option
+from .progress import StepProgress
+from .runs import POLICY
+from .video import resolve_checkpoint
 
-Act = Callable[[np.ndarray], np.ndarray]
-
-
-def run_episode(env: DMCEnv, act: Act, on_step: Callable[[Step], None] | None = None) -> float:
-    """Return of one episode with ``act(obs) -> action``.
-
-    Args:
-        env: the environment; the episode starts with a reset.
-        act: maps an observation to an action.
-        on_step: called with the reset's step and then with each step's (videos watch with it).
-    """
-    step = env.reset()
-    if on_step is not None:
-        on_step(step)
-    total = 0.0
-    while not step.last:
-        step = env.step(act(step.obs))
-        total += step.reward
-        if on_step is not None:
-            on_step(step)
-    return total
+POLICIES = ("own", "random", "zero")
 
 
-def evaluate(env: DMCEnv, act: Act, episodes: int,
-             first: Callable[[DMCEnv, Act], float] = run_episode) -> tuple[float, float]:
-    """Mean and standard deviation of the return over ``episodes`` episodes.
+@dataclass
+class EvaluateConfig:
+    """Options of ``policy_returns`` (and `cody evaluate`)."""
 
-    ``first`` plays the first episode and returns its return: training passes one that records
-    it as a video while running the same episode as ``run_episode``.
+    checkpoint: str | None = option(None, "policy.pt, encoder.pt or a run folder; omit it and give --task "
+                                    "for a reference policy.", argument=True)
+    task: str | None = option(None, "Task of a reference policy when no checkpoint is given, e.g. walker-walk.")
+    policy: str = option("own", "own: the checkpoint's policy.pt, deterministic actions; random: uniform random "
+                         "actions; zero: all-zero actions.")
+    episodes: int = option(10, "Episodes to average over.")
+    seed: int = option(0, "Seed of the environment (initial states) and of random actions.")
+    json: bool = option(False, "Print the figures as JSON on stdout instead of a line of text.")
+    show_progress: bool = option(True, "Show progress over episodes on stderr.", cli=False)
+
+    def validate(self) -> None:
+        """Raise UsageError on the first bad option."""
+        if self.episodes < 1:
+            raise UsageError(f"episodes must be at least 1, got {self.episodes}")
+        if self.policy not in POLICIES:
+            raise UsageError(f"unknown policy '{self.policy}'; choose one of: {', '.join(POLICIES)}")
+        if self.checkpoint is None:
+            if self.task is None:
+                raise UsageError("give a checkpoint, or --task with --policy random or zero")
+            if self.policy == "own":
+                raise UsageError("--policy own needs a checkpoint; without one choose --policy random or zero")
+            get_task(self.task)
+        elif not Path(self.checkpoint).exists():
+            raise UsageError(f"{self.checkpoint}: no such file or folder")
+
+
+@dataclass
+class Returns:
+    """Episode returns of one policy on one task."""
+
+    task: str
+    policy: str                # own, random or zero
+    source: str | None         # the checkpoint acted with or read for its settings
+    env_step: int | None       # the checkpoint's training step
+    returns: list[float]
+    seed: int
+
+    @property
+    def mean(self) -> float:
+        return float(np.mean(self.returns))
+
+    @property
+    def std(self) -> float:
+        return float(np.std(self.returns))
+
+    def line(self) -> str:
+        """One line: task, policy, episodes, mean +- std, range."""
+        who = {"own": "its policy (deterministic)", "random": "uniform random actions",
+               "zero": "zero actions"}[self.policy]
+        at = f" {self.source} at env step {self.env_step}," if self.source else ""
+        n = len(self.returns)
+        return (f"{self.task},{at} {who}, {n} episode{'s' if n != 1 else ''} (seed {self.seed}): "
+                f"return {self.mean:.1f} +- {self.std:.1f} (min {min(self.returns):.1f}, max {max(self.returns):.1f})")
+
+    def to_dict(self) -> dict:
+        return {"task": self.task, "policy": self.policy, "checkpoint": self.source, "env_step": self.env_step,
+                "episodes": len(self.returns), "seed": self.seed, "return_mean": self.mean,
+                "return_std": self.std, "returns": self.returns}
+
+
+def policy_returns(cfg: EvaluateConfig) -> Returns:
+    """Play ``cfg.episodes`` episodes and return their returns.
+
+    With a checkpoint, the environment is its run's (action repeat, episode length, frame stack,
+    image size); ``own`` acts with its policy.pt, the reference policies act on the same
+    environment. Without one, the reference policy plays the task at its paper action repeat.
 
     Raises:
-        ValueError: ``episodes`` below 1.
+        UsageError: a bad option, ``own`` without a policy.pt, or a path that is no checkpoint.
+        CheckpointError: a damaged or foreign file.
     """
-    if episodes < 1:
-        raise ValueError(f"episodes must be at least 1, got {episodes}")
-    returns = [first(env, act)] + [run_episode(env, act) for _ in range(episodes - 1)]
-    arr = np.array(returns, dtype=np.float64)
-    return float(arr.mean()), float(arr.std())
-
-
-def reference_act(name: str, low: np.ndarray, high: np.ndarray, seed: int) -> Act:
-    """The action function of a reference policy: uniform in [low, high], or all zeros."""
-    if name == "zero":
-        zero = np.zeros_like(low, dtype=np.float32)
-        return lambda obs: zero
-    rng = np.random.default_rng(seed)
-    return lambda obs: rng.uniform(low, high).astype(np.float32)
+    cfg.validate()
+    source = env_step = None
+    if cfg.checkpoint is not None:
+        source, own = resolve_checkpoint(cfg.checkpoint)
+        if cfg.policy == "own" and own is None:
+            raise UsageError(f"{source} has no {POLICY} beside it to act with; use --policy random or zero")
+        loaded = load_policy(own) if own is not None else open_encoder(source)
+        meta = loaded.meta
+        task, env_step = meta["task"], meta.get("env_step")
+        pixels = cfg.policy == "own" and meta["arch"]["type"] != "identity"
+        env = env_for_checkpoint(meta, seed=cfg.seed, pixels=pixels)
+    else:
+        task = get_task(cfg.task).name
+        env = make_env(task, seed=cfg.seed, pixels=False)
+    if cfg.policy == "own":
+        act: Act = lambda obs: loaded.act(obs, deterministic=True)  # noqa: E731
+    else:
+        act = reference_act(cfg.policy, env.action_low, env.action_high, cfg.seed)
+    returns = []
+    with env, StepProgress(cfg.episodes, description="evaluate (episodes)", enabled=cfg.show_progress,
+                           training=False) as bar:
+        for ep in range(cfg.episodes):
+            returns.append(run_episode(env, act))
+            bar.update(ep + 1)
+    return Returns(task, cfg.policy, None if source is None else str(source), env_step, returns, cfg.seed)

@@ -23,7 +23,7 @@ from .envs import DMCEnv, TaskSpec, get_task, make_env
 from .errors import NonFiniteLossError, UsageError
 from . import runs
 from .runs import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, truncate_csv
-from .evaluate import evaluate, run_episode
+from .episodes import evaluate, run_episode
 from .encoders import EncoderSource, open_encoder, require_renderable
 from .methods import MethodSpec, get_method
 from .metrics import MetricAccumulator
@@ -31,7 +31,7 @@ from .options import field_default, option
 from .progress import StepProgress
 from .replay import ReplayBuffer
 from .seeding import derived_seeds, rng_state, seed_everything, set_rng_state
-from .video import record_episode, tensorboard_can_show_videos, write_video
+from .media import record_episode, tensorboard_can_show_videos, write_video
 
 # fields a resumed run may change; every other field must match the saved config
 RESUMABLE_FIELDS = ("steps", "device", "progress", "tensorboard", "video_every")

@@ -21,9 +21,9 @@ import torch
 
 from cody_tools.checkpoints import load_policy
 from cody_tools.envs import make_env
-from cody_tools.evaluate import run_episode
+from cody_tools.episodes import run_episode
 from cody_tools.train import VIDEO_FPS, VIDEO_SIZE
-from cody_tools.video import annotate, record_episode, write_video
+from cody_tools.media import annotate, record_episode, write_video
 
 POLICY = Path(__file__).resolve().parent.parent / "checkpoints" / "cartpole-balance-cody" / "policy.pt"
 

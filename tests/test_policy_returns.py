@@ -11,8 +11,8 @@ from typer.testing import CliRunner
 
 from cody_cli.main import app
 from cody_tools.envs import make_env
-from cody_tools.evaluate import reference_act
-from cody_tools.policy_returns import EvaluateConfig, policy_returns
+from cody_tools.episodes import reference_act
+from cody_tools.evaluate import EvaluateConfig, policy_returns
 from helpers import one_line_error
 
 runner = CliRunner()

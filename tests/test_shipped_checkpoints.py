@@ -13,10 +13,10 @@ import torch
 from cody_tools.checkpoints import load_dynamics, load_encoder, load_policy
 from cody_tools.config import config_from_dict, make_config
 from cody_tools.envs import make_env
-from cody_tools.evaluate import run_episode
+from cody_tools.episodes import run_episode
 from cody_tools.envs import TASKS
 from cody_tools.methods import METHODS
-from cody_tools.policy_returns import EvaluateConfig, policy_returns
+from cody_tools.evaluate import EvaluateConfig, policy_returns
 from cody_tools.runs import parse_run_name
 
 ROOT = Path(__file__).resolve().parent.parent / "checkpoints"

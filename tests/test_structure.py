@@ -11,7 +11,7 @@ PACKAGE = Path(__file__).resolve().parent.parent / "cody_tools"
 LAYERS = (
     ("errors", "fileio", "version", "options", "seeding", "device", "progress", "palette", "metrics", "paper"),
     ("envs", "runs", "networks", "augment", "replay", "config", "methods", "losses"),
-    ("checkpoints", "external", "agent", "evaluate"),
+    ("checkpoints", "external", "agent", "episodes", "media"),
     ("encoders",),
 )
 TOP = len(LAYERS)  # every other module: the commands' library code, analysis, viewer, gym
