@@ -31,11 +31,13 @@ def sweep_command(cfg: SweepConfig) -> None:
 @config_command(ReportConfig)
 def report_command(cfg: ReportConfig) -> None:
     """Tables (mean +- standard error, IQM, last-3 mean, probability of improvement), curves per task, compute."""
-    result = make_report(cfg.root, cfg.at, cfg.out, cfg.paper, cfg.paper_range)
+    result = make_report(cfg.root, cfg.at, cfg.out, cfg.paper, cfg.paper_range, cfg.markov)
     typer.echo(result.markdown)
     typer.echo(f"\ntable:   {result.table_md}, {result.table_csv}, {result.improvement_csv}")
     typer.echo(f"curves:  {', '.join(str(c) for c in result.curves)}")
     typer.echo(f"compute: {result.compute_md}")
+    if result.conjecture:
+        typer.echo(f"conjecture: {', '.join(str(c) for c in result.conjecture)}")
 
 
 def register(app: typer.Typer) -> None:

@@ -46,6 +46,7 @@ class Run:
     source: str = "none"        # what the arm was given before the target task
     color_method: str = ""      # the method whose palette colour the curve takes
     mode: str = "scratch"       # scratch, frozen or finetuned: the curve's line style
+    encoder: str = ""           # a transfer's source encoder (its folder's name)
 
 
 @dataclass
@@ -236,7 +237,8 @@ def find_runs(root: Path) -> list[Run]:
         rows = [(r["step"], r["return_mean"]) for r in run_files.read_eval(folder)]
         runs.append(Run(folder, cfg["task"], _method_label(cfg, folder), int(cfg.get("seed", 0)),
                         rows, run_files.seconds_per_1k(folder), device, _signature(cfg),
-                        source_text(cfg, folder), _color_method(cfg, folder), _mode(cfg)))
+                        source_text(cfg, folder), _color_method(cfg, folder), _mode(cfg),
+                        pooled_config(cfg).get("encoder", "")))
     name_differences(runs)
     return runs
 
@@ -513,6 +515,7 @@ class ReportResult:
     compute_md: Path
     curves: list[Path]
     markdown: str
+    conjecture: list[Path] = field(default_factory=list)
 
 
 def parse_steps(text: str) -> list[int]:
@@ -532,6 +535,8 @@ class ReportConfig:
     out: str | None = option(None, "Output folder (default: ROOT/report).")
     paper: bool = option(True, "Show the paper's numbers beside ours.")
     paper_range: bool = option(False, "Curves on the paper's y axis, [0, 1000] (default: fit the data).")
+    markov: str | None = option(None, "markov.json of the source task (cody markov): also write conjecture.md/.csv/.png, "
+                                      "frozen encoders' transfer return at the last --at step against their Markov measures.")
 
     def validate(self) -> None:
         """Raise UsageError on the first bad option."""
@@ -539,18 +544,56 @@ class ReportConfig:
             raise UsageError(f"{self.root} is not a folder")
         if not self.at or any(s < 1 for s in self.at):
             raise UsageError(f"--at steps must be positive, got {self.at}")
+        if self.markov is not None and not Path(self.markov).is_file():
+            raise UsageError(f"--markov {self.markov} is not a file (give the markov.json that cody markov wrote)")
+
+
+def frozen_finals(runs: list[Run], step: int) -> dict[str, tuple[str, list[float]]]:
+    """Per frozen source encoder (folder name): its method and each seed's return at ``step``."""
+    out: dict[str, tuple[str, list[float]]] = {}
+    for r in runs:
+        value = value_at(r.evals, step)
+        if r.mode == "frozen" and r.encoder and value is not None:
+            out.setdefault(r.encoder, (r.color_method, []))[1].append(value)
+    return out
+
+
+def conjecture_files(runs: list[Run], markov_json: Path, step: int, out: Path) -> list[Path]:
+    """conjecture.md, .csv and .png: the frozen encoders' transfer return at ``step`` beside their
+    Markov measures (``analysis.conjecture``).
+
+    Raises:
+        UsageError: ``markov_json`` unreadable, or no frozen encoder of the runs in it.
+    """
+    from .analysis import conjecture
+
+    try:
+        markov = json.loads(Path(markov_json).read_text())
+    except (OSError, ValueError) as e:
+        raise UsageError(f"--markov {markov_json}: not a markov.json ({e})") from None
+    pts, unmatched = conjecture.points(frozen_finals(runs, step), markov)
+    if not pts:
+        raise UsageError(f"--markov {markov_json}: none of its encoders is a frozen transfer source here "
+                         f"(unmatched: {', '.join(unmatched) or 'none'})")
+    corr = conjecture.correlations(pts)
+    md = conjecture.markdown(pts, corr, step_label(step))
+    if unmatched:
+        md += "\n\nWithout a partner (no frozen transfer, or no Markov row): " + ", ".join(unmatched) + "."
+    return [atomic_write_text(out / "conjecture.md", md + "\n"),
+            atomic_write_text(out / "conjecture.csv", conjecture.to_csv(pts)),
+            conjecture.scatter_png(pts, corr, out / "conjecture.png", step_label(step))]
 
 
 def make_report(root: str | Path, at: list[int] | None = None, out: str | Path | None = None,
-                paper: bool = True, paper_range: bool = False) -> ReportResult:
+                paper: bool = True, paper_range: bool = False, markov: str | Path | None = None) -> ReportResult:
     """Read every run under ``root`` and write table.md, table.csv, improvement.csv,
-    curves_<task>.png and compute.md.
+    curves_<task>.png and compute.md; with ``markov``, conjecture.md/.csv/.png too.
 
     Raises:
         UsageError: ``root`` missing or holding no run folders, or a step below 1.
     """
     cfg = ReportConfig(str(root), sorted(at or [100_000, 500_000]), None if out is None else str(out), paper,
-                       paper_range)
+                       paper_range, None if markov is None else str(markov))
     cfg.validate()
     root, steps = Path(root), cfg.at
     runs = find_runs(root)
@@ -562,7 +605,8 @@ def make_report(root: str | Path, at: list[int] | None = None, out: str | Path |
     md = table_markdown(tab, steps, paper, pairs)
     curves = [curves_png(runs, task, out / f"curves_{task}.png", paper_range)
               for task in sorted({r.task for r in runs})]
+    extra = conjecture_files(runs, Path(markov), steps[-1], out) if markov else []
     return ReportResult(atomic_write_text(out / "table.md", md + "\n"),
                         atomic_write_text(out / "table.csv", table_csv(tab, steps)),
                         atomic_write_text(out / "improvement.csv", pairs_csv(pairs)),
-                        atomic_write_text(out / "compute.md", compute_markdown(runs) + "\n"), curves, md)
+                        atomic_write_text(out / "compute.md", compute_markdown(runs) + "\n"), curves, md, extra)
