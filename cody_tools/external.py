@@ -440,8 +440,8 @@ def read_program(path: str | os.PathLike) -> torch.export.ExportedProgram:
         archive = zipfile.ZipFile(io.BytesIO(data))
         names = archive.namelist()
     except zipfile.BadZipFile:
-        raise CheckpointError(f"{path}: not a torch.export archive (export it with "
-                              "cody_tools.external.export_encoder(..., format='export'), or torch.export.save)") from None
+        raise CheckpointError(f"{path}: not a torch.export archive (export it with cody_tools.external."
+                              "export_encoder(..., format='export'), or torch.export.save)") from None
     roots = {n.split("/", 1)[0] for n in names}
     if len(roots) != 1 or any("/" not in n for n in names):
         raise _refuse(path, "its members do not share one root folder, as torch.export.save writes them")
@@ -494,8 +494,9 @@ def _write_program(module: nn.Module, x: torch.Tensor, path: Path) -> None:
             warnings.simplefilter("ignore")
             program = torch.export.export(module, (x,), dynamic_shapes=({0: batch},), strict=False)
     except Exception as exc:  # noqa: BLE001
-        raise UsageError(f"export_encoder: torch.export cannot capture the module "
-                         f"({str(exc).strip().splitlines()[0][:160]}); format='torchscript' traces it instead") from None
+        first = str(exc).strip().splitlines()[0][:160] if str(exc).strip() else type(exc).__name__
+        raise UsageError(f"export_encoder: torch.export cannot capture the module ({first}); "
+                         "format='torchscript' traces it instead") from None
     program._example_inputs = None  # nothing to unpickle on loading; the sidecar states the input
     buf = io.BytesIO()
     torch.export.save(program, buf)

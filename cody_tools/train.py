@@ -19,13 +19,13 @@ from .checkpoints import encoder_arch, load_snapshot, save_encoder, save_policy,
 from .config import (FIELD_NAMES, PRESETS, TrainConfig, config_from_dict, legacy_fields, make_config,
                      resolve_task_settings)
 from .device import device_name, resolve_device
-from .envs import DMCEnv, TaskSpec, get_task, make_env
+from .envs import DMCEnv, get_task, make_env
 from .errors import NonFiniteLossError, UsageError
 from . import runs
 from .runs import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, truncate_csv
 from .episodes import evaluate, run_episode
 from .encoders import EncoderSource, open_encoder, require_renderable
-from .methods import MethodSpec, get_method
+from .methods import get_method
 from .metrics import MetricAccumulator
 from .options import field_default, option
 from .progress import StepProgress
