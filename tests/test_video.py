@@ -19,7 +19,7 @@ from cody_cli import main as cli_main
 from cody_tools import UsageError, train
 from cody_tools.config import config_from_dict
 from cody_tools.envs import DMCEnv, make_env
-from cody_tools.episodes import run_episode
+from cody_tools.episodes import reference_act, run_episode
 from cody_tools.train import VIDEO_FPS, VIDEO_SIZE, Trainer, resume_config
 from cody_tools.media import record_episode
 from helpers import one_line_error, tiny_config
@@ -97,6 +97,35 @@ def test_frames_are_rendered_at_the_size_not_the_observation_upscaled(smoke_run,
     upscaled = np.asarray(Image.fromarray(obs).resize((256, 256), Image.Resampling.BICUBIC))
     assert np.abs(frames[0][below_text].astype(int) - upscaled[below_text]).mean() > 1.0
     assert detail(frames[0][below_text]) > 1.5 * detail(upscaled[below_text])
+
+
+def _differs(a: np.ndarray, b: np.ndarray) -> float:
+    """Fraction of pixels where two frames differ by more than coding noise (60 of 255)."""
+    return float((np.abs(a.astype(int) - b.astype(int)).max(axis=-1) > 60).mean())
+
+
+@pytest.mark.parametrize("suffix", [".mp4", ".gif"])
+def test_each_written_frame_is_its_own_render_never_composited_over_the_last(smoke_run, tmp_path, suffix):
+    # README's strip once showed two poles on one cart: a video frame drawn over the previous
+    # one would do that. Decode what cody video wrote and compare with the raw renders.
+    out = tmp_path / f"random{suffix}"
+    assert invoke(smoke_run, "--policy", "random", "--size", "64", "--seed", "3", "--out", out).exit_code == 0
+    cfg = json.loads((smoke_run / "config.json").read_text())
+    raw: list[np.ndarray] = []
+    with make_env(cfg["task"], seed=3, episode_length=cfg["episode_length"],
+                  action_repeat=cfg["action_repeat"]) as env:
+        act = reference_act("random", env.action_low, env.action_high, 3)
+        record_episode(env, act, 64, raw.append)
+    decoded = np.stack([np.asarray(f)[..., :3] for f in imageio.mimread(out)]) if suffix == ".gif" \
+        else mp4_frames(out)
+    assert len(decoded) == len(raw) == FRAMES
+    moved = 0
+    for i in range(1, FRAMES):
+        assert _differs(decoded[i], raw[i]) < 0.01, i       # the frame is its render, up to coding noise
+        if _differs(raw[i], raw[i - 1]) > 0.02:             # where the scene moved, it is not the last one
+            moved += 1
+            assert _differs(decoded[i], raw[i - 1]) > 0.5 * _differs(raw[i], raw[i - 1]), i
+    assert moved >= 3   # random actions move the cart and pole: the check above had frames to test
 
 
 def test_recorded_episode_is_the_evaluation_episode(smoke_run):
