@@ -16,7 +16,8 @@ from typing import Any, Callable, Iterator
 import numpy as np
 import torch
 
-from ..encoders import EncoderSource, load_policy, open_encoder, require_pixels, require_renderable
+from ..checkpoints import LoadedEncoder
+from ..encoders import EncoderSource, as_source, load_policy, open_encoder, require_pixels, require_renderable
 from ..encoders import rollout_source as _rollout_index
 from ..envs import DMCEnv, env_for_checkpoint
 from ..errors import UsageError
@@ -338,12 +339,13 @@ def stacked_observations(rollouts: Rollouts, frame_stack: int = 3, rows: np.ndar
     return np.concatenate(parts, axis=1)
 
 
-def encode_rollouts(rollouts: Rollouts, enc: EncoderSource) -> np.ndarray:
+def encode_rollouts(rollouts: Rollouts, enc: EncoderSource | LoadedEncoder) -> np.ndarray:
     """Latents of every rollout step under another encoder (same observations, fair comparison).
 
     Encoded as ``collect`` encodes its own, one episode per batch with torch on one thread: the
     rollouts' own encoder gives back exactly ``rollouts.latents``, whatever torch's thread count.
     """
+    enc = as_source(enc)  # a source, or a cody LoadedEncoder
     k = enc.spec.frame_stack  # an adapting encoder resizes the frames to its own size
     starts = np.flatnonzero(rollouts.episodes[1:] != rollouts.episodes[:-1]) + 1
     with _torch_threads(1):
