@@ -13,7 +13,6 @@ from __future__ import annotations
 import csv
 import io
 import itertools
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -53,17 +52,6 @@ class Correlation:
     p: float | None
 
 
-def _ranks(values: np.ndarray) -> np.ndarray:
-    """Ranks 1..n, ties given their mean rank."""
-    order = np.argsort(values, kind="stable")
-    ranks = np.empty(len(values), dtype=np.float64)
-    ranks[order] = np.arange(1, len(values) + 1)
-    for v in np.unique(values):
-        tied = values == v
-        ranks[tied] = ranks[tied].mean()
-    return ranks
-
-
 def spearman(x: list[float], y: list[float]) -> tuple[float | None, float | None]:
     """Spearman's rho and its two-sided permutation p-value (exact for up to ``MAX_EXACT``
     points: the share of orderings of ``y`` with ``|rho|`` at least the observed one).
@@ -73,7 +61,9 @@ def spearman(x: list[float], y: list[float]) -> tuple[float | None, float | None
         raise ValueError(f"spearman of {len(a)} and {len(b)} values")
     if len(a) < 3 or np.ptp(a) == 0 or np.ptp(b) == 0:
         return None, None
-    ra, rb = _ranks(a), _ranks(b)
+    from scipy.stats import rankdata
+
+    ra, rb = rankdata(a), rankdata(b)   # ties get their mean rank
 
     def rho_of(r: np.ndarray) -> float:
         return float(np.corrcoef(ra, r)[0, 1])
@@ -209,7 +199,3 @@ def scatter_png(pts: list[Point], corr: list[Correlation], path: Path, step_text
     fig.tight_layout()
     return save_figure(fig, path)
 
-
-def finite(values: list[float]) -> list[float]:
-    """The finite values (a seed's missing final drops out)."""
-    return [v for v in values if v is not None and math.isfinite(v)]
