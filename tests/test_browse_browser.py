@@ -1,9 +1,9 @@
 """`cody browse` in headless Chromium: the cloud is drawn, a click selects a step, the frame panel opens;
 in compare mode a click on one cloud selects the step in both.
 
-The browser runs in-process (``browse(..., block=False)``), so the test reads the server's
-``ViewerState`` directly to learn what a click selected. Set CODY_WRITE_DOCS=1 to refresh
-docs/img/browse_screenshot.png and docs/img/browse_compare.png.
+The browser runs in-process (``browse(..., block=False)``), so the test reads the page's own
+session (``app.session()``: its ``ViewerState``) directly to learn what a click selected.
+Set CODY_WRITE_DOCS=1 to refresh docs/img/browse_screenshot.png and docs/img/browse_compare.png.
 """
 
 from __future__ import annotations
@@ -85,6 +85,7 @@ def open_page(chromium, app):
     page.wait_for_selector("canvas", timeout=30_000)
     assert wait_until(lambda: len(app.server.get_clients()) > 0, 20), "the page never connected"
     page.get_by_text("Colour by").wait_for(timeout=20_000)
+    assert wait_until(lambda: len(app.sessions) > 0, 10), "the page got no session
     close_notifications(page)
     left = int(page.get_by_text("cody browse").bounding_box()["x"] - 20)
     background = shot(page)[-5, left - 10]
@@ -110,9 +111,10 @@ def test_click_selects_a_step_and_opens_the_frame_panel(smoke_run, chromium):
 
     app = browse(BrowseConfig([str(smoke_run)], port=0, projection="pca", episodes=5, show_progress=False),
                  block=False)
-    state = app.state
     try:
         page, left = open_page(chromium, app)
+        ui = app.session()       # the page's own session
+        state = ui.state
         background = shot(page)[-5, left - 10]
 
         def scene_changed(before: np.ndarray) -> bool:
@@ -120,11 +122,11 @@ def test_click_selects_a_step_and_opens_the_frame_panel(smoke_run, chromium):
 
         # find the cloud's pixels: what changes when only the cloud is hidden
         shown = shot(page)
-        app.cloud.visible = False
+        ui.cloud.visible = False
         assert wait_until(lambda: scene_changed(shown), 10), "hiding the cloud changed nothing"
         time.sleep(0.5)
         hidden = shot(page)
-        app.cloud.visible = True
+        ui.cloud.visible = True
         assert wait_until(lambda: scene_changed(hidden), 10), "the cloud did not come back"
         time.sleep(0.5)
         shown = shot(page)
@@ -157,7 +159,7 @@ def test_click_selects_a_step_and_opens_the_frame_panel(smoke_run, chromium):
 
         # the panel shows the frame, the step and its neighbours
         page.wait_for_function(FRAME_IMG_JS, timeout=15_000)
-        assert app.frame.visible and app.thumbs.visible and state.panel_visible
+        assert ui.frame.visible and ui.thumbs.visible and state.panel_visible
         info = state.info()
         page.get_by_text(f"step {info['step']}", exact=False).first.wait_for(timeout=10_000)
         assert len(state.neighbours) == state.k
@@ -188,10 +190,11 @@ def test_compare_click_on_one_cloud_selects_the_step_in_both(smoke_run, chromium
     other = perturbed_copy(smoke_run, tmp_path / "shaken")
     app = browse(BrowseConfig([str(smoke_run), str(other)], port=0, projection="pca", episodes=5,
                               show_progress=False), block=False)
-    state = app.state
     try:
-        assert state.compare and state.side_by_side and state.policy == "random actions"
+        assert app.template.compare and app.template.side_by_side and app.template.policy == "random actions"
         page, left = open_page(chromium, app)
+        ui = app.session()
+        state = ui.state
         page.get_by_text("neighbour agreement").wait_for(timeout=10_000)
 
         # where the camera draws every point of both clouds (at their world positions)
@@ -215,11 +218,11 @@ def test_compare_click_on_one_cloud_selects_the_step_in_both(smoke_run, chromium
         assert wait_until(lambda: state.selected is not None, 5), "the click selected nothing"
 
         # the server selected that step in both clouds, each with its own neighbours
-        with app.lock:  # the click's handler has finished drawing
+        with ui.lock:  # the click's handler has finished drawing
             assert state.selected == row and state.side_by_side
             assert set(state.neighbour_sets) == {0, 1}
             assert all(len(v) == state.k for v in state.neighbour_sets.values())
-            assert all(slot.marker.visible for slot in app.slots) and app.link.visible
+            assert all(slot.marker.visible for slot in ui.slots) and ui.link.visible
             shared = f"{state.shared_count()} of {state.neighbour_count} shared"
         page.get_by_text(shared).wait_for(timeout=10_000)
         page.wait_for_function(FRAME_IMG_JS, timeout=15_000)

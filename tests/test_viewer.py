@@ -341,28 +341,30 @@ def test_app_reacts_to_clicks_menus_slider_and_play():
     st = fake_state(k=3, views=2, episodes=2, length=6)
     app = start_app(st, "127.0.0.1", 0)
     try:
+        ui = app.open_session(app.server)   # drawn for every page, driven here without one
+        st = ui.state                       # the session's own fork of the template
         assert app.port > 0 and app.url == f"http://127.0.0.1:{app.port}/"
-        assert not app.frame.visible and not app.marker.visible
+        assert not ui.frame.visible and not ui.marker.visible
         origin = np.array([3.0, -3.0, 2.0])
-        app._on_click(SimpleNamespace(ray_origin=tuple(origin), ray_direction=tuple(st.points[4] - origin)))
-        assert st.selected == 4 and app.frame.visible and app.thumbs.visible and app.marker.visible
-        np.testing.assert_allclose(app.marker.position, st.points[4], atol=1e-6)
-        assert app.slider.value == st.position and "episode" in app.info.content
-        app.checkpoint_menu.value = "other1"      # assigning runs the callbacks, as a user's choice does
+        ui._on_click(SimpleNamespace(ray_origin=tuple(origin), ray_direction=tuple(st.points[4] - origin)))
+        assert st.selected == 4 and ui.frame.visible and ui.thumbs.visible and ui.marker.visible
+        np.testing.assert_allclose(ui.marker.position, st.points[4], atol=1e-6)
+        assert ui.slider.value == st.position and "episode" in ui.info.content
+        ui.checkpoint_menu.value = "other1"      # assigning runs the callbacks, as a user's choice does
         assert st.checkpoint == 1 and st.selected == 4
-        np.testing.assert_allclose(np.asarray(app.cloud.points, float), st.views[1].points, atol=2e-3)
-        app.color_menu.value = "episode"
-        assert st.coloring == "episode" and "episode" in app.legend.content
-        app.slider.value = 0
+        np.testing.assert_allclose(np.asarray(ui.cloud.points, float), st.views[1].points, atol=2e-3)
+        ui.color_menu.value = "episode"
+        assert st.coloring == "episode" and "episode" in ui.legend.content
+        ui.slider.value = 0
         assert st.position == 0 and st.rollouts.episodes[st.selected] == st.rollouts.episodes[4]
-        app._on_play()
-        assert st.playing and app.play.label == "Pause"
+        ui._on_play()
+        assert st.playing and ui.play.label == "Pause"
         deadline = time.time() + 5
         while st.playing and time.time() < deadline:
             time.sleep(0.05)
-        assert not st.playing and st.position == 5 and app.play.label == "Play" and app.slider.value == 5
-        app._on_clear()
-        assert st.selected is None and not app.frame.visible
+        assert not st.playing and st.position == 5 and ui.play.label == "Play" and ui.slider.value == 5
+        ui._on_clear()
+        assert st.selected is None and not ui.frame.visible
     finally:
         app.stop()
 
@@ -373,53 +375,55 @@ def test_app_compare_mode_selects_in_both_clouds_and_links_them():
     st = fake_state(k=4, compare=True, episodes=2, length=6, policy="random actions")
     app = start_app(st, "127.0.0.1", 0)
     try:
-        a, b = app.slots
-        assert a.frame.visible and b.frame.visible and not app.link.visible and not app.shared.visible
+        ui = app.open_session(app.server)   # drawn for every page, driven here without one
+        st = ui.state                       # the session's own fork of the template
+        a, b = ui.slots
+        assert a.frame.visible and b.frame.visible and not ui.link.visible and not ui.shared.visible
         np.testing.assert_allclose(a.frame.position, st.offset(0))
         np.testing.assert_allclose(b.frame.position, st.offset(1))
         assert (a.label.text, b.label.text) == ("first", "other1") and a.label.visible and b.label.visible
-        assert "rollouts: random actions" in app.header.content
-        assert f"neighbour agreement: {st.agreement():.1f} of 4 (mean over 12 steps)" in app.header.content
-        assert app.checkpoint_menu.value == "first and other1 side by side"
+        assert "rollouts: random actions" in ui.header.content
+        assert f"neighbour agreement: {st.agreement():.1f} of 4 (mean over 12 steps)" in ui.header.content
+        assert ui.checkpoint_menu.value == "first and other1 side by side"
         origin = np.array([0.5, -6.0, 2.0])
         target = st.world_points(1)[7]                         # a click on the second cloud
-        app._on_click(SimpleNamespace(ray_origin=tuple(origin), ray_direction=tuple(target - origin)))
+        ui._on_click(SimpleNamespace(ray_origin=tuple(origin), ray_direction=tuple(target - origin)))
         assert st.selected == 7
-        for slot, v in zip(app.slots, (0, 1)):
+        for slot, v in zip(ui.slots, (0, 1)):
             assert slot.marker.visible and slot.near.visible and slot.path is not None
             world = np.asarray(slot.frame.position) + np.asarray(slot.marker.position)
             np.testing.assert_allclose(world, st.world_points(v)[7], atol=1e-6)
             np.testing.assert_allclose(np.asarray(slot.near.points, float),
                                        st.views[v].points[st.neighbour_sets[v]], atol=2e-3)
-        assert app.link.visible
-        np.testing.assert_allclose(app.link.points[0], [st.world_points(0)[7], st.world_points(1)[7]], atol=1e-6)
-        assert app.shared.visible and f"{st.shared_count()} of 4 shared" in app.shared.content
-        assert [lb.visible for lb in app.near_labels] == [True, True] and all(im.visible for im in app.strips)
-        assert "first" in app.near_labels[0].content and "other1" in app.near_labels[1].content
-        app.slider.value = 0                                   # scrubbing moves both markers
+        assert ui.link.visible
+        np.testing.assert_allclose(ui.link.points[0], [st.world_points(0)[7], st.world_points(1)[7]], atol=1e-6)
+        assert ui.shared.visible and f"{st.shared_count()} of 4 shared" in ui.shared.content
+        assert [lb.visible for lb in ui.near_labels] == [True, True] and all(im.visible for im in ui.strips)
+        assert "first" in ui.near_labels[0].content and "other1" in ui.near_labels[1].content
+        ui.slider.value = 0                                   # scrubbing moves both markers
         row = st.selected
         assert st.position == 0 and row != 7
-        for slot, v in zip(app.slots, (0, 1)):
+        for slot, v in zip(ui.slots, (0, 1)):
             np.testing.assert_allclose(np.asarray(slot.frame.position) + np.asarray(slot.marker.position),
                                        st.world_points(v)[row], atol=1e-6)
-        app.checkpoint_menu.value = "other1"                   # one checkpoint alone
+        ui.checkpoint_menu.value = "other1"                   # one checkpoint alone
         assert not st.side_by_side and a.frame.visible and not b.frame.visible and not a.label.visible
         np.testing.assert_allclose(a.frame.position, np.zeros(3))
         np.testing.assert_allclose(np.asarray(a.cloud.points, float), st.views[1].points, atol=2e-3)
         np.testing.assert_allclose(a.marker.position, st.views[1].points[row], atol=1e-6)
-        assert not app.link.visible and not app.shared.visible and not app.near_labels[1].visible
-        app.checkpoint_menu.value = st.choices[0]              # and both again
-        assert st.side_by_side and b.frame.visible and app.link.visible and app.shared.visible
+        assert not ui.link.visible and not ui.shared.visible and not ui.near_labels[1].visible
+        ui.checkpoint_menu.value = st.choices[0]              # and both again
+        assert st.side_by_side and b.frame.visible and ui.link.visible and ui.shared.visible
         np.testing.assert_allclose(np.asarray(a.cloud.points, float), st.views[0].points, atol=2e-3)
-        app._on_play()
+        ui._on_play()
         deadline = time.time() + 5
         while st.playing and time.time() < deadline:
             time.sleep(0.05)
         assert not st.playing and st.position == 5
-        np.testing.assert_allclose(app.link.points[0], [st.world_points(0)[st.selected],
+        np.testing.assert_allclose(ui.link.points[0], [st.world_points(0)[st.selected],
                                                         st.world_points(1)[st.selected]], atol=1e-6)
-        app._on_clear()
-        assert not app.link.visible and not a.marker.visible and not b.marker.visible
+        ui._on_clear()
+        assert not ui.link.visible and not a.marker.visible and not b.marker.visible
     finally:
         app.stop()
 
@@ -491,9 +495,9 @@ def test_browse_warns_when_a_compared_encoder_drives_the_rollouts(smoke_run, tmp
                               show_progress=False), block=False)
     try:
         out, err = capsys.readouterr()
-        assert app.state.compare and app.state.policy == f"policy {smoke_run / 'policy.pt'} (deterministic)"
+        assert app.template.compare and app.template.policy == f"policy {smoke_run / 'policy.pt'} (deterministic)"
         assert f"warning: the rollouts come from {smoke_run / 'policy.pt'}" in err and "drop --policy" in err
-        assert "side by side" in out and app.state.policy in out
+        assert "side by side" in out and app.template.policy in out
     finally:
         app.stop()
 

@@ -38,7 +38,8 @@ def browse(cfg: BrowseConfig, *, block: bool = True):
     """Open the latent-space browser of ``cfg.checkpoints``.
 
     Checks options, checkpoints and the port first, then collects (or reuses cached) rollouts,
-    projects every checkpoint's latents and starts a viser server. Prints the URL.
+    projects every checkpoint's latents and starts a viser server. Prints the URL, and a line on
+    stderr whenever a page connects or leaves; every page has its own selection and colouring.
 
     Args:
         cfg: the options.
@@ -59,7 +60,8 @@ def browse(cfg: BrowseConfig, *, block: bool = True):
     loaded = load_checkpoints(cfg.checkpoints)
     check_port(cfg.host, cfg.port)
     state = build_state(cfg, loaded, warn=lambda line: print(f"warning: {line}", file=sys.stderr, flush=True))
-    app = start_app(state, cfg.host, cfg.port)
+    app = start_app(state, cfg.host, cfg.port,
+                    log=lambda line: print(f"cody browse: {line}", file=sys.stderr, flush=True))
     if cfg.port and app.port != cfg.port:  # taken between the check and the start
         app.stop()
         raise UsageError(f"port {cfg.port} is already in use on {cfg.host}; choose another with --port")

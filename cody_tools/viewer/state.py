@@ -119,12 +119,25 @@ class ViewerState:
         self.checkpoint = 0
         self.coloring = ""
         self.set_coloring(coloring)
+        self.initial_coloring = self.coloring
         self.selected: int | None = None
         self.neighbours = np.zeros(0, dtype=np.int64)
         self.neighbour_sets: dict[int, np.ndarray] = {}
         self.episode = int(rollouts.episodes[0]) if len(rollouts) else 0
         self.playing = False
         self._agreement: float | None = None
+
+    def fork(self) -> "ViewerState":
+        """A new state over the same data, as a newly opened page first sees it.
+
+        The rollouts and views are shared (not copied), and so is compare mode's agreement once
+        computed; the fork has its own colouring (the initial one), checkpoint and selection.
+        """
+        other = ViewerState(self.rollouts, self.views, k=self.k, coloring=self.initial_coloring,
+                            task=self.task, projection=self.projection, compare=self.compare,
+                            policy=self.policy)
+        other._agreement = self._agreement
+        return other
 
     # data of the current checkpoint
     @property
