@@ -85,7 +85,7 @@ def open_page(chromium, app):
     page.wait_for_selector("canvas", timeout=30_000)
     assert wait_until(lambda: len(app.server.get_clients()) > 0, 20), "the page never connected"
     page.get_by_text("Colour by").wait_for(timeout=20_000)
-    assert wait_until(lambda: len(app.sessions) > 0, 10), "the page got no session
+    assert wait_until(lambda: len(app.sessions) > 0, 10), "the page got no session"
     close_notifications(page)
     left = int(page.get_by_text("cody browse").bounding_box()["x"] - 20)
     background = shot(page)[-5, left - 10]
