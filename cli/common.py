@@ -9,7 +9,7 @@ from typing import Any, Callable, List, Optional
 
 import typer
 
-from cody_tools.errors import CheckpointError, NonFiniteLossError, UsageError
+from cody_tools.errors import CheckpointError, NonFiniteLossError, UsageError, WriteFailedError
 from cody_tools.config import TrainConfig
 from cody_tools.options import field_default
 
@@ -23,7 +23,8 @@ def fail(message: str, code: int = 2) -> None:
 
 
 def handle_errors(func: Callable) -> Callable:
-    """Turn library errors into one-line messages: usage errors exit 2, a NaN loss exits 1."""
+    """Turn library errors into one-line messages: usage errors exit 2, a NaN loss or a failed
+    write (a full disk) exits 1."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
@@ -31,7 +32,7 @@ def handle_errors(func: Callable) -> Callable:
             return func(*args, **kwargs)
         except USAGE_ERRORS as exc:
             fail(str(exc), 2)
-        except NonFiniteLossError as exc:
+        except (NonFiniteLossError, WriteFailedError) as exc:
             fail(str(exc), 1)
         except KeyboardInterrupt:
             fail("interrupted; continue the run with the same command and --resume", 130)

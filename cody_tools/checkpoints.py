@@ -2,11 +2,18 @@
 
 Each file is a dict of tensors and plain metadata written atomically with ``torch.save``
 and read with ``torch.load(..., weights_only=True)``: loading never unpickles objects.
+Each records a digest of its payload (``payload_digest``), checked when it is read; files
+written before digests existed have none and load as before.
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import os
+import zipfile
+import zlib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable
@@ -16,43 +23,132 @@ import torch
 from torch import nn
 
 from .errors import CheckpointError
-from .fileio import atomic_write
+from .fileio import atomic_write_files
 from .networks import ActionEncoder, Actor, PixelEncoder, TransitionModel, make_encoder
 
 FORMAT_VERSION = 1
 ENCODER_FORMAT = "cody_tools.encoder"
 POLICY_FORMAT = "cody_tools.policy"
 SNAPSHOT_FORMAT = "cody_tools.snapshot"
+# the field that holds a file's payload digest: "<scheme>:<hex>"
+DIGEST_KEY = "payload_digest"
+DIGEST_SCHEME = "sha256-crc32"
+
+
+# the payload digest --------------------------------------------------------------------------------
+def _skeleton(value: Any, key: str, tensors: list[tuple[str, torch.Tensor]]) -> Any:
+    """``value`` with each tensor replaced by its key path (the tensors go to ``tensors``)."""
+    if isinstance(value, torch.Tensor):
+        tensors.append((key, value))
+        return {"<tensor>": key}
+    if isinstance(value, dict):
+        return {str(k): _skeleton(v, f"{key}/{k}", tensors) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_skeleton(v, f"{key}/{i}", tensors) for i, v in enumerate(value)]
+    return value
+
+
+def _tensor_crc(t: torch.Tensor) -> int:
+    """CRC-32 of a tensor's bytes, read in place (a memory-mapped tensor is not copied)."""
+    flat = t.detach().cpu().contiguous().reshape(-1)
+    return zlib.crc32(memoryview(flat.view(torch.uint8).numpy()))
+
+
+def payload_digest(data: dict[str, Any]) -> str:
+    """``sha256-crc32:<hex>``: SHA-256 of a manifest of ``data``, the ``DIGEST_KEY`` field left out.
+
+    The manifest holds every value that is not a tensor (as sorted JSON) and, for every tensor,
+    its key path, dtype, shape and the CRC-32 of its bytes. So one flipped byte anywhere in the
+    payload, a tensor of another shape or a changed value changes the digest, and the bytes are
+    read once at CRC-32's speed (several times SHA-256's): a large snapshot costs one pass.
+    It detects damage, not tampering: whoever rewrites a file can recompute it.
+    """
+    tensors: list[tuple[str, torch.Tensor]] = []
+    skeleton = _skeleton({k: v for k, v in data.items() if k != DIGEST_KEY}, "", tensors)
+    h = hashlib.sha256(json.dumps(skeleton, sort_keys=True, default=repr).encode())
+    for key, t in sorted(tensors, key=lambda kt: kt[0]):
+        h.update(f"\n{key} {t.dtype} {tuple(t.shape)} {_tensor_crc(t):08x}".encode())
+    return f"{DIGEST_SCHEME}:{h.hexdigest()}"
+
+
+def payload_nbytes(data: Any) -> int:
+    """Bytes of the tensor storages ``torch.save`` writes for ``data`` (each shared storage once)."""
+    tensors: list[tuple[str, torch.Tensor]] = []
+    _skeleton(data, "", tensors)
+    storages = {t.untyped_storage().data_ptr(): t.untyped_storage().nbytes() for _, t in tensors}
+    return sum(storages.values())
+
+
+def _sealed(data: dict[str, Any]) -> dict[str, Any]:
+    """``data`` with its payload digest recorded."""
+    return {**data, DIGEST_KEY: payload_digest(data)}
+
+
+# writing -------------------------------------------------------------------------------------------
+def save_files(payloads: Sequence[tuple[str | os.PathLike, dict[str, Any]]]) -> None:
+    """``torch.save`` each (path, payload), all or nothing: a failed write keeps every previous file.
+
+    Raises:
+        WriteFailedError: the OS refused a write (a full disk, a file-size limit); no partial
+            file is left and every file at the paths is the previous one.
+    """
+    atomic_write_files([(Path(path), lambda stream, obj=obj: torch.save(obj, stream), payload_nbytes(obj))
+                        for path, obj in payloads])
 
 
 def atomic_save(obj: Any, path: str | os.PathLike) -> None:
     """``torch.save`` to a temporary file in the same folder, then rename over ``path``."""
-    atomic_write(path, lambda tmp: torch.save(obj, tmp))
+    save_files([(path, obj)])
 
 
 # reading
 def _load_failure_message(path: Path, exc: Exception) -> str:
     """One line for a torch.load failure: pickled objects refused (naming the global they
-    need), or a file that is not a checkpoint at all (random bytes, truncated, another format)."""
+    need), a truncated archive, or a file that is not a checkpoint at all."""
     lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
     for ln in lines:
         if "Unsupported global" in ln:
             return (f"{path}: refused to load: the file holds pickled Python objects, which "
                     f"cody_tools never unpickles ({ln[:160]})")
-    return (f"{path}: not a cody_tools checkpoint, or a damaged one (torch cannot read it as a "
-            f"tensor file: truncated, another format, or not a torch.save file)")
+    with path.open("rb") as f:
+        zip_start = f.read(4) == b"PK\x03\x04"
+    size = path.stat().st_size
+    what = "not a cody_tools checkpoint, or a damaged one"
+    if zip_start and not zipfile.is_zipfile(path):
+        return (f"{path}: {what}: truncated ({size} bytes, and no complete archive directory at its end: "
+                "a write that did not finish, or a partial copy)")
+    if zip_start:
+        return (f"{path}: {what}: its archive is complete but torch cannot read a record of it "
+                "(a changed byte in the archive's structure or its metadata)")
+    return (f"{path}: {what} (torch cannot read it as a tensor file: another format, or not a "
+            "torch.save file)")
 
 
-def read_checkpoint(path: str | os.PathLike, expected_format: str | None, mmap: bool = False) -> dict:
-    """Load a cody checkpoint safely and check its format name and version.
+def _check_digest(path: Path, data: dict[str, Any]) -> None:
+    """Refuse a payload whose digest differs from the one recorded (none recorded: an older file)."""
+    recorded = data.get(DIGEST_KEY)
+    if recorded is None:
+        return
+    actual = payload_digest(data)
+    if actual != recorded:
+        raise CheckpointError(f"{path}: damaged: its payload does not match the digest recorded when it was "
+                              f"written (a changed byte, or a value rewritten; recorded {str(recorded)[:28]}..., "
+                              f"read {actual[:28]}...)")
+
+
+def read_checkpoint(path: str | os.PathLike, expected_format: str | None, mmap: bool = False,
+                    verify: bool = True) -> dict:
+    """Load a cody checkpoint safely and check its format name, version and payload digest.
 
     With ``mmap`` the tensors map the file instead of being read into memory (snapshots: the
     replay is copied from the file into the ring without a second copy in RAM). An
-    ``expected_format`` of None accepts any cody checkpoint (``checkpoint_format``).
+    ``expected_format`` of None accepts any cody checkpoint (``checkpoint_format``). With
+    ``verify`` False the digest is not checked (reading only a file's metadata).
 
     Raises:
         CheckpointError: missing file, not a cody checkpoint of ``expected_format``,
-            a newer format version, or a file that holds pickled objects.
+            a newer format version, a file that holds pickled objects, or a damaged file
+            (truncated, or its payload not the one its digest records).
     """
     path = Path(path)
     if not path.is_file():
@@ -69,18 +165,74 @@ def read_checkpoint(path: str | os.PathLike, expected_format: str | None, mmap: 
     if not isinstance(version, int) or version > FORMAT_VERSION:
         raise CheckpointError(f"{path}: format version {version} is newer than this cody_tools "
                               f"reads (<= {FORMAT_VERSION}); upgrade cody_tools")
+    if verify:
+        _check_digest(path, data)
     return data
+
+
+def _first_line(exc: BaseException) -> str:
+    text = str(exc).strip().splitlines()
+    return text[0][:200] if text else type(exc).__name__
+
+
+def _shape(value: Any) -> str:
+    return str(tuple(value.shape)) if isinstance(value, torch.Tensor) else type(value).__name__
+
+
+def check_shapes(expected: Any, saved: Any, path: Path, where: str) -> None:
+    """Refuse ``saved`` unless it holds every tensor of ``expected`` with the same shape.
+
+    Values that are not tensors, and entries ``expected`` does not have, are not compared
+    (a fresh optimiser has no moments yet).
+
+    Raises:
+        CheckpointError: one line naming the first tensor that is missing or of another shape.
+    """
+    if isinstance(expected, torch.Tensor):
+        if not isinstance(saved, torch.Tensor) or saved.shape != expected.shape or saved.dtype != expected.dtype:
+            got = f"{_shape(saved)} {getattr(saved, 'dtype', '')}".strip()
+            raise CheckpointError(f"{path}: tensor '{where}' is {got}, this run needs "
+                                  f"{tuple(expected.shape)} {expected.dtype}")
+    elif isinstance(expected, dict):
+        if not isinstance(saved, dict):
+            raise CheckpointError(f"{path}: '{where}' is a {type(saved).__name__}, expected a dict")
+        for key, value in expected.items():
+            inner = f"{where}.{key}" if where else str(key)
+            if key not in saved:
+                raise CheckpointError(f"{path}: has no '{inner}'")
+            check_shapes(value, saved[key], path, inner)
+    elif isinstance(expected, (list, tuple)) and isinstance(saved, (list, tuple)) and len(expected) == len(saved):
+        for i, (mine, theirs) in enumerate(zip(expected, saved)):
+            check_shapes(mine, theirs, path, f"{where}.{i}")
+
+
+def load_weights(module: nn.Module, state: Any, path: Path, what: str) -> None:
+    """``module.load_state_dict(state)``, refusing in one line a state of other keys or shapes.
+
+    Raises:
+        CheckpointError: a missing or unexpected tensor, or one of another shape.
+    """
+    mine = module.state_dict()
+    if not isinstance(state, dict):
+        raise CheckpointError(f"{path}: its {what} weights are a {type(state).__name__}, not a dict of tensors")
+    unexpected = sorted(set(state) - set(mine))
+    if unexpected:
+        raise CheckpointError(f"{path}: its {what} weights hold tensors its architecture has no place for "
+                              f"({', '.join(map(str, unexpected[:3]))})")
+    check_shapes(mine, state, path, what)
+    module.load_state_dict(state)
 
 
 def checkpoint_format(path: str | os.PathLike) -> str:
     """Which cody checkpoint a file is: ``ENCODER_FORMAT``, ``POLICY_FORMAT`` or ``SNAPSHOT_FORMAT``.
 
-    Read like ``read_checkpoint`` (safely; memory-mapped, so a large snapshot costs little).
+    Read like ``read_checkpoint`` (safely; memory-mapped and its digest not checked, so a large
+    snapshot costs little).
 
     Raises:
         CheckpointError: see ``read_checkpoint``.
     """
-    return str(read_checkpoint(path, None, mmap=True)["format"])
+    return str(read_checkpoint(path, None, mmap=True, verify=False)["format"])
 
 
 # encoder
@@ -120,9 +272,9 @@ def _header(fmt: str, meta: dict[str, Any]) -> dict[str, Any]:
     return {"format": fmt, "format_version": FORMAT_VERSION, **meta}
 
 
-def save_encoder(path: str | os.PathLike, encoder: nn.Module, meta: dict[str, Any],
-                 extras: dict[str, dict[str, torch.Tensor]] | None = None) -> None:
-    """Write encoder.pt: weights, architecture and metadata (task, method, env_step, config, ...).
+def encoder_payload(encoder: nn.Module, meta: dict[str, Any],
+                    extras: dict[str, dict[str, torch.Tensor]] | None = None) -> dict[str, Any]:
+    """What encoder.pt holds: weights, architecture, metadata and the payload digest.
 
     ``extras`` holds further state dicts, e.g. the action encoder and transition model.
     """
@@ -131,7 +283,13 @@ def save_encoder(path: str | os.PathLike, encoder: nn.Module, meta: dict[str, An
                                     "latent_dim": arch["latent_dim"], "arch": arch})
     data["encoder"] = {k: v.detach().cpu() for k, v in encoder.state_dict().items()}
     data["extras"] = {n: {k: v.detach().cpu() for k, v in sd.items()} for n, sd in (extras or {}).items()}
-    atomic_save(data, path)
+    return _sealed(data)
+
+
+def save_encoder(path: str | os.PathLike, encoder: nn.Module, meta: dict[str, Any],
+                 extras: dict[str, dict[str, torch.Tensor]] | None = None) -> None:
+    """Write encoder.pt (``encoder_payload``) atomically."""
+    save_files([(path, encoder_payload(encoder, meta, extras))])
 
 
 @dataclass
@@ -172,9 +330,9 @@ def load_encoder(path: str | os.PathLike, device: str | torch.device = "cpu") ->
     data = read_checkpoint(path, ENCODER_FORMAT)
     try:
         encoder = build_encoder(data["arch"])
-        encoder.load_state_dict(data["encoder"])
-    except (KeyError, RuntimeError, TypeError) as exc:
-        raise CheckpointError(f"{path}: encoder weights do not match its architecture ({exc})") from None
+    except (KeyError, RuntimeError, TypeError, ValueError) as exc:
+        raise CheckpointError(f"{path}: its architecture cannot be built ({_first_line(exc)})") from None
+    load_weights(encoder, data.get("encoder"), Path(path), "encoder")
     dev = torch.device(device)
     meta = {k: v for k, v in data.items() if k not in ("encoder", "extras")}
     meta["extras"] = sorted(data.get("extras", {}))
@@ -195,17 +353,14 @@ def load_dynamics(path: str | os.PathLike, device: str | torch.device = "cpu") -
                         cfg["dynamics_layernorm"])
     g = TransitionModel(data["latent_dim"], cfg["action_embed_dim"], cfg["transition_hidden_dim"],
                         cfg["dynamics_layernorm"])
-    try:
-        psi.load_state_dict(extras["action_encoder"])
-        g.load_state_dict(extras["transition"])
-    except RuntimeError as exc:
-        raise CheckpointError(f"{path}: dynamics weights do not match the config ({exc})") from None
+    load_weights(psi, extras["action_encoder"], Path(path), "action_encoder")
+    load_weights(g, extras["transition"], Path(path), "transition")
     return psi.to(device).eval(), g.to(device).eval()
 
 
 # policy
-def save_policy(path: str | os.PathLike, encoder: nn.Module, actor: Actor, meta: dict[str, Any]) -> None:
-    """Write policy.pt: the encoder and actor needed to act, plus metadata.
+def policy_payload(encoder: nn.Module, actor: Actor, meta: dict[str, Any]) -> dict[str, Any]:
+    """What policy.pt holds: the encoder and actor needed to act, metadata and the payload digest.
 
     An encoder that lives in its own file (``stores_weights`` False) stays there: policy.pt
     records its ``checkpoint_arch`` (for an external encoder, its sidecar and digest).
@@ -218,7 +373,12 @@ def save_policy(path: str | os.PathLike, encoder: nn.Module, actor: Actor, meta:
     data["encoder"] = {k: v.detach().cpu() for k, v in encoder.state_dict().items()} \
         if arch["type"] in STORED_TYPES else {}
     data["actor"] = {k: v.detach().cpu() for k, v in actor.state_dict().items()}
-    atomic_save(data, path)
+    return _sealed(data)
+
+
+def save_policy(path: str | os.PathLike, encoder: nn.Module, actor: Actor, meta: dict[str, Any]) -> None:
+    """Write policy.pt (``policy_payload``) atomically."""
+    save_files([(path, policy_payload(encoder, actor, meta))])
 
 
 @dataclass
@@ -253,25 +413,31 @@ def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu",
         raise CheckpointError(f"{path}: its encoder lives in another file ({arch.get('sidecar', arch.get('type'))}); "
                               "load it with cody_tools.encoders.load_policy")
     try:
-        if arch["type"] in STORED_TYPES:
-            encoder = build_encoder(arch)
-            encoder.load_state_dict(data["encoder"])
-        else:
-            encoder = referenced(arch, Path(path))
+        encoder = build_encoder(arch) if arch["type"] in STORED_TYPES else referenced(arch, Path(path))
         lo, hi = data["log_std_bounds"]
         actor = Actor(arch["latent_dim"], data["action_dim"], data["hidden_dim"], lo, hi)
-        actor.load_state_dict(data["actor"])
-    except (KeyError, RuntimeError, TypeError) as exc:
-        raise CheckpointError(f"{path}: policy weights do not match its architecture ({exc})") from None
+    except (KeyError, RuntimeError, TypeError, ValueError) as exc:
+        if isinstance(exc, CheckpointError):
+            raise
+        raise CheckpointError(f"{path}: its architecture cannot be built ({_first_line(exc)})") from None
+    if arch["type"] in STORED_TYPES:
+        load_weights(encoder, data.get("encoder"), Path(path), "encoder")
+    load_weights(actor, data.get("actor"), Path(path), "actor")
     dev = torch.device(device)
     meta = {k: v for k, v in data.items() if k not in ("encoder", "actor")}
     return LoadedPolicy(encoder.to(dev).eval(), actor.to(dev).eval(), meta, dev)
 
 
 # snapshot
+def snapshot_payload(state: dict[str, Any]) -> dict[str, Any]:
+    """What snapshot.pt holds: everything needed to resume (agent, replay, counters, RNG states)
+    and the payload digest."""
+    return _sealed(_header(SNAPSHOT_FORMAT, state))
+
+
 def save_snapshot(path: str | os.PathLike, state: dict[str, Any]) -> None:
-    """Write snapshot.pt: everything needed to resume (agent, replay, counters, RNG states)."""
-    atomic_save(_header(SNAPSHOT_FORMAT, state), path)
+    """Write snapshot.pt (``snapshot_payload``) atomically."""
+    save_files([(path, snapshot_payload(state))])
 
 
 def load_snapshot(path: str | os.PathLike) -> dict[str, Any]:

@@ -23,3 +23,11 @@ class NonFiniteLossError(RuntimeError):
                          "the run stopped and the last checkpoint was kept")
         self.loss = loss
         self.step = step
+
+
+class WriteFailedError(RuntimeError):
+    """A file could not be written (a full disk, a file-size limit): the run stopped, the previous files kept."""
+
+
+class RunLockedError(UsageError):
+    """A run folder another live process is writing."""

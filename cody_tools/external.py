@@ -118,11 +118,25 @@ def network_format(sidecar: dict[str, Any]) -> str:
     return str(sidecar.get("network", "torchscript"))
 
 
+def _beside(side: Path, name: Any) -> str:
+    """``name`` when it names a file in the sidecar's own folder (a plain file name), else refuse.
+
+    Raises:
+        CheckpointError: a name with a folder in it (``../x``, ``sub/x``), an absolute path, or not a name.
+    """
+    if not isinstance(name, str) or not name or name in (".", "..") or "/" in name or "\\" in name \
+            or Path(name).is_absolute():
+        raise CheckpointError(f"{side}: its 'file' {name!r} is not a file beside the sidecar; a sidecar may only "
+                              f"name a network file in its own folder, by its plain name (e.g. {side.stem}.pt2)")
+    return name
+
+
 def read_spec(path: str | os.PathLike, data: dict[str, Any] | None = None) -> tuple[ExternalSpec, Path]:
     """The sidecar's spec and the network file it names (``data``: the sidecar's JSON, if read).
 
     Raises:
-        CheckpointError: an unreadable sidecar, a newer format, a missing network file, or a bad field.
+        CheckpointError: an unreadable sidecar, a newer format, a network file that is not beside
+            it (a path that leaves its folder) or is missing, or a bad field.
     """
     side = sidecar_of(path)
     if data is None:
@@ -137,7 +151,7 @@ def read_spec(path: str | os.PathLike, data: dict[str, Any] | None = None) -> tu
     fmt = network_format(data)
     if fmt not in NETWORKS:
         raise CheckpointError(f"{side}: network {fmt!r} is not one of {', '.join(NETWORKS)}")
-    net = side.parent / str(data.get("file", side.with_suffix(NETWORKS[fmt]).name))
+    net = side.parent / _beside(side, data.get("file", side.with_suffix(NETWORKS[fmt]).name))
     if not net.is_file():
         raise CheckpointError(f"{side}: its network file {net} does not exist (export writes both; copy both)")
     try:

@@ -4,9 +4,13 @@ from __future__ import annotations
 
 import hashlib
 import os
+import shutil
 import tempfile
+from collections.abc import Sequence
 from pathlib import Path
-from typing import Callable
+from typing import Any, Callable
+
+from .errors import WriteFailedError
 
 
 def atomic_write(path: str | os.PathLike, write: Callable[[str], None]) -> Path:
@@ -45,3 +49,80 @@ def file_digest(path: str | os.PathLike) -> str:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+# writing a group of files all or nothing ------------------------------------------------------------
+class Stream:
+    """A write-only binary stream over a file descriptor that keeps the OSError of a failed write.
+
+    ``torch.save`` turns an exception raised by ``write`` into a RuntimeError without its errno;
+    the stream keeps it so the caller can say what failed (a full disk, a file-size limit).
+    """
+
+    def __init__(self, fd: int) -> None:
+        self.fd, self.written, self.error = fd, 0, None
+
+    def write(self, data: Any) -> int:
+        view = memoryview(data).cast("B")
+        done = 0
+        try:
+            while done < len(view):
+                done += os.write(self.fd, view[done:])
+        except OSError as exc:
+            self.error = exc
+            raise
+        finally:
+            self.written += done
+        return done
+
+    def flush(self) -> None:
+        pass
+
+
+def _mb(n: int) -> str:
+    return f"{n / 1e6:.1f} MB"
+
+
+def _failure(path: Path, stream: Stream, needed: int, kept: list[str]) -> WriteFailedError:
+    exc = stream.error
+    assert exc is not None
+    free = shutil.disk_usage(path.parent).free
+    return WriteFailedError(
+        f"could not write {path}: {exc.strerror or exc} after {_mb(stream.written)} of the about "
+        f"{_mb(needed)} it needs ({_mb(free)} free on its file system); the run stopped, the partial file "
+        f"was removed and the previous {', '.join(kept)} kept: make room, then continue with --resume")
+
+
+def atomic_write_files(files: Sequence[tuple[Path, Callable[[Stream], None], int]]) -> None:
+    """Write several files all or nothing: each to a temporary beside it, then rename them all.
+
+    Args:
+        files: (path, write, needed): ``write(stream)`` writes the file's bytes to ``stream``;
+            ``needed`` is about how many bytes it takes, for the message of a failed write.
+
+    Raises:
+        WriteFailedError: a write the OS refused (a full disk, a file-size limit, an I/O error):
+            every temporary is removed and every previous file at the paths is kept.
+    """
+    tmps: list[str] = []
+    try:
+        for path, write, needed in files:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+            tmps.append(tmp)
+            stream = Stream(fd)
+            try:
+                write(stream)
+                os.fsync(fd)  # the data is on disk before the rename makes it the file
+            except Exception:
+                if stream.error is not None:
+                    raise _failure(path, stream, needed, [p.name for p, _, _ in files]) from None
+                raise
+            finally:
+                os.close(fd)
+            os.chmod(tmp, 0o644)  # mkstemp creates 0600 files
+        for tmp, (path, _, _) in zip(tmps, files):
+            os.replace(tmp, path)
+    finally:
+        for tmp in tmps:
+            Path(tmp).unlink(missing_ok=True)

@@ -10,17 +10,23 @@ and the analysis tools name, read and judge run folders through this module.
 from __future__ import annotations
 
 import csv
+import errno
+import fcntl
 import io
 import json
 import os
 import re
 import shutil
-from collections.abc import Iterable
+import socket
+import sys
+import time
+from collections.abc import Iterable, Iterator
+from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from .errors import UsageError
+from .errors import RunLockedError, UsageError
 from .fileio import atomic_write_text
 
 ROOT = Path("checkpoints")
@@ -35,6 +41,8 @@ SWEEPS = ROOT / "sweeps"
 TRANSFER_INFO = "transfer.json"
 TRAIN_COLUMNS = ["step", "episode", "episode_return", "wall_time", "steps_per_s"]
 EVAL_COLUMNS = ["step", "return_mean", "return_std", "episodes", "wall_time"]
+# held (flock) by the one process writing a run folder, which records its pid in it
+WRITER_LOCK = ".writer.lock"
 
 
 # names ------------------------------------------------------------------------------------------
@@ -137,6 +145,101 @@ def trained_or_shipped_encoder(task: str, method: str, seed: int) -> Path:
     return shipped if not trained.is_file() and shipped.is_file() else trained
 
 
+# the writer's lock --------------------------------------------------------------------------------
+def _holder(fd: int) -> dict[str, Any]:
+    """What the lock file at ``fd`` says of its holder ({} while a new holder has not written it)."""
+    for _ in range(20):  # a holder writes its pid just after taking the lock
+        text = os.pread(fd, 4096, 0).decode(errors="replace")
+        try:
+            return json.loads(text)
+        except ValueError:
+            time.sleep(0.01)
+    return {}
+
+
+def _who(holder: dict[str, Any]) -> str:
+    host = f" on {holder['host']}" if holder.get("host") not in (None, socket.gethostname()) else ""
+    since = f", since {holder['since']}" if holder.get("since") else ""
+    return f"pid {holder.get('pid', '?')}{host}{since}"
+
+
+def _take(path: Path) -> int:
+    """Open and flock ``path``; its descriptor, the lock held and the file still at ``path``.
+
+    Raises:
+        RunLockedError: a live process holds the lock.
+    """
+    while True:
+        fd = os.open(path, os.O_RDWR | os.O_CREAT | os.O_CLOEXEC, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError as exc:
+            if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                os.close(fd)
+                raise
+            holder = _holder(fd)
+            os.close(fd)
+            raise RunLockedError(f"run folder {path.parent} is being written by another process ({_who(holder)}); "
+                                 "wait for it to end, or stop it, then try again") from None
+        try:
+            same = os.stat(path).st_ino == os.fstat(fd).st_ino
+        except FileNotFoundError:
+            same = False
+        if same:  # else its holder removed it between our open and our lock: open the new one
+            return fd
+        os.close(fd)
+
+
+@contextmanager
+def writer_lock(folder: str | os.PathLike) -> Iterator[bool]:
+    """Hold ``<folder>/.writer.lock`` while writing the run folder; yields whether it existed.
+
+    The lock is ``flock``'s: taken atomically by the kernel and released by it when the holder
+    exits, however it ends (kill -9 included), so a lock left behind is never mistaken for a
+    live one and pid reuse cannot fool it. The file records the holder's pid, host and start,
+    to name it. A file whose lock is free was left by a process that died: it is taken over with
+    a note. On leaving, the file is removed, and so is the folder when this created it and it
+    stayed empty (a refused run leaves nothing).
+
+    Raises:
+        RunLockedError: a live process writes the folder.
+    """
+    folder = Path(folder)
+    existed = folder.exists()
+    folder.mkdir(parents=True, exist_ok=True)
+    path = folder / WRITER_LOCK
+    try:
+        fd = _take(path)
+    except RunLockedError:
+        raise
+    except BaseException:
+        _remove_if_empty(folder, existed)
+        raise
+    try:
+        left = _holder(fd) if os.fstat(fd).st_size else {}
+        if left:
+            print(f"note: run folder {folder}: took over the lock left by {_who(left)}, which no longer holds it "
+                  "(it was killed or crashed)", file=sys.stderr)
+        me = {"pid": os.getpid(), "host": socket.gethostname(), "since": time.strftime("%Y-%m-%d %H:%M:%S %Z")}
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, json.dumps(me).encode(), 0)
+        yield existed
+    finally:
+        Path(path).unlink(missing_ok=True)  # before the unlock: a waiter then finds the file gone
+        os.close(fd)
+        _remove_if_empty(folder, existed)
+
+
+def _remove_if_empty(folder: Path, existed: bool) -> None:
+    if not existed and folder.is_dir() and not any(folder.iterdir()):
+        folder.rmdir()
+
+
+def _occupied(folder: Path) -> bool:
+    """Whether ``folder`` holds anything but its writer's lock."""
+    return folder.is_dir() and any(p.name != WRITER_LOCK for p in folder.iterdir())
+
+
 # the folder's life -------------------------------------------------------------------------------
 def check_flags(resume: bool, force: bool) -> None:
     """Refuse ``--resume`` with ``--force``."""
@@ -155,19 +258,24 @@ def prepare(folder: Path, resume: bool, force: bool) -> None:
         if not (folder / SNAPSHOT).is_file():
             raise UsageError(f"cannot resume: {folder / SNAPSHOT} does not exist")
         return
-    if folder.exists() and any(folder.iterdir()):
+    if _occupied(folder):
         if not force:
             raise UsageError(f"run folder {folder} already exists; pass --resume to continue it "
                              "or --force to replace it")
-        shutil.rmtree(folder)
+        for entry in folder.iterdir():  # all but the lock this process holds
+            if entry.name != WRITER_LOCK:
+                shutil.rmtree(entry) if entry.is_dir() and not entry.is_symlink() else entry.unlink()
     folder.mkdir(parents=True, exist_ok=True)
 
 
-def prepare_seed_folder(folder: Path, resume: bool, force: bool) -> None:
+def prepare_seed_folder(folder: Path, resume: bool, force: bool, existed: bool | None = None) -> None:
     """The rules for a transfer seed's folder (``seed<N>/``, holding one run folder per arm):
-    an existing one needs ``resume`` or ``force`` (each arm then applies ``prepare``'s rules)."""
+    an existing one needs ``resume`` or ``force`` (each arm then applies ``prepare``'s rules).
+
+    ``existed``: whether the folder existed before this process's ``writer_lock`` made it
+    (default: whether it exists now)."""
     check_flags(resume, force)
-    if folder.exists() and not (resume or force):
+    if (folder.exists() if existed is None else existed) and not (resume or force):
         raise UsageError(f"run folder {folder} already exists; pass --resume to continue it or --force to replace it")
     folder.mkdir(parents=True, exist_ok=True)
 

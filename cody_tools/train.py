@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import errno
 import sys
 import time
 from dataclasses import dataclass, replace
@@ -15,19 +16,20 @@ from torch import nn
 
 from .version import __version__
 from .agent import Agent
-from .checkpoints import encoder_arch, load_snapshot, save_encoder, save_policy, save_snapshot, stores_weights
+from .checkpoints import (check_shapes, encoder_arch, encoder_payload, load_snapshot, policy_payload, save_files,
+                          snapshot_payload, stores_weights)
 from .config import (FIELD_NAMES, PRESETS, TrainConfig, config_from_dict, legacy_fields, make_config,
                      resolve_task_settings)
 from .device import device_name, resolve_device
 from .envs import DMCEnv, get_task, make_env
-from .errors import NonFiniteLossError, UsageError
+from .errors import CheckpointError, NonFiniteLossError, UsageError, WriteFailedError
 from . import runs
 from .runs import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, truncate_csv
 from .episodes import evaluate, run_episode
 from .encoders import EncoderSource, open_encoder, require_renderable
 from .methods import get_method
 from .metrics import MetricAccumulator
-from .options import field_default, option
+from .options import RULES, check_fields, check_given, field_default, option
 from .progress import StepProgress
 from .replay import ReplayBuffer
 from .seeding import derived_seeds, rng_state, seed_everything, set_rng_state
@@ -37,6 +39,8 @@ from .media import record_episode, tensorboard_can_show_videos, write_video
 RESUMABLE_FIELDS = ("steps", "device", "progress", "tensorboard", "video_every")
 # evaluation videos (video_every): frame side in pixels and playback rate
 VIDEO_SIZE, VIDEO_FPS = 256, 30
+# what a full disk, a quota or a file-size limit makes a write raise
+DISK_FULL = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT)
 SAC_METRICS = ["losses/critic", "losses/actor", "losses/alpha", "train/alpha", "train/entropy", "train/q_mean"]
 
 
@@ -185,25 +189,35 @@ class Trainer:
                 "cody_tools_version": __version__, "torch_version": str(torch.__version__)}
 
     def save_checkpoints(self) -> None:
-        """encoder.pt, policy.pt and snapshot.pt, each written atomically."""
+        """encoder.pt, policy.pt and snapshot.pt, written all or nothing: a write that fails
+        (a full disk) keeps the previous three and stops the run (WriteFailedError)."""
         agent, meta = self.agent, self._meta()
-        extras = agent.checkpoint_extras()
+        files = []
         if stores_weights(agent.encoder):  # an external encoder stays in its own file
-            save_encoder(self.run_dir / runs.ENCODER, agent.encoder, meta, extras)
-        save_policy(self.run_dir / runs.POLICY, agent.encoder, agent.actor, meta)
-        save_snapshot(self.run_dir / runs.SNAPSHOT, {
+            files.append((self.run_dir / runs.ENCODER, encoder_payload(agent.encoder, meta, agent.checkpoint_extras())))
+        files.append((self.run_dir / runs.POLICY, policy_payload(agent.encoder, agent.actor, meta)))
+        files.append((self.run_dir / runs.SNAPSHOT, snapshot_payload({
             "config": self.cfg.to_dict(), "env_step": self.env_step, "episode": self.episode,
             "next_eval": self.next_eval, "wall_time": self.wall_time(), "last_eval": self.last_eval,
             "last_eval_step": self.last_eval_step,
             "agent": agent.state_dict(), "replay": self.replay.state_dict(), "rng": rng_state(),
             "action_rng": self.action_rng.bit_generator.state,
             "env_rng": {"train": self.env.random_state(), "eval": self.eval_env.random_state()},
-        })
+        })))
+        save_files(files)
 
     def _restore(self) -> None:
-        snap = load_snapshot(self.run_dir / runs.SNAPSHOT)
-        self.agent.load_state_dict(snap["agent"])
-        self.replay.load_state_dict(snap["replay"])
+        path = self.run_dir / runs.SNAPSHOT
+        snap = load_snapshot(path)
+        try:
+            check_shapes(self.agent.state_dict(), snap["agent"], path, "agent")
+            self.agent.load_state_dict(snap["agent"])
+            self.replay.load_state_dict(snap["replay"])
+        except CheckpointError:
+            raise
+        except (KeyError, IndexError, TypeError, ValueError, RuntimeError) as exc:
+            first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:200]
+            raise CheckpointError(f"{path}: does not fit this run ({first})") from None
         set_rng_state(snap["rng"])
         self.action_rng.bit_generator.state = snap["action_rng"]
         self.env.set_random_state(snap["env_rng"]["train"])
@@ -346,11 +360,28 @@ def train(cfg: TrainConfig, run_dir: str | Path | None = None, *, resume: bool =
         callback: called with the env step after every agent step (tests use it to interrupt).
 
     Raises:
-        UsageError: bad config, or a clash with the run folder.
+        UsageError: bad config, or a clash with the run folder (RunLockedError: another live
+            process writes it).
         NonFiniteLossError: a loss became NaN or infinite.
+        WriteFailedError: a file could not be written (a full disk): the run stopped, the
+            previous checkpoints and snapshot are kept.
+        CheckpointError: a snapshot to resume that is damaged or does not fit the run.
     """
     _, _, resolved = resolve_task_settings(cfg)
     run_dir = Path(run_dir) if run_dir is not None else runs.run_dir(resolved.task, resolved.method, resolved.seed)
+    with runs.writer_lock(run_dir):  # one writer per run folder, taken before anything is read or removed
+        try:
+            return _train_locked(resolved, run_dir, resume, force, callback)
+        except OSError as exc:  # a log or a video a full disk refused: one line, the checkpoints kept
+            if exc.errno not in DISK_FULL:
+                raise
+            raise WriteFailedError(f"could not write {exc.filename or run_dir}: {exc.strerror or exc}; the run "
+                                   "stopped with its last checkpoints kept: continue it with --resume") from None
+
+
+def _train_locked(resolved: TrainConfig, run_dir: Path, resume: bool, force: bool,
+                  callback: Callable[[int], None] | None) -> TrainResult:
+    """``train``'s body, while this process holds the run folder's writer lock."""
     runs.prepare(run_dir, resume, force)
     if resume:
         saved, legacy = load_run_config(run_dir)
@@ -381,7 +412,8 @@ def _given_only(name: str, note: str = "") -> Any:
     default = "the preset's" if name == "steps" else field_default(f)
     extra = f"; {note}" if note else ""
     resume = "changes the run's" if name in RESUMABLE_FIELDS else "must be the run's"
-    return option(None, f"{f.metadata['help']} (default: {default}{extra}; with --resume: {resume})")
+    rule = {k: f.metadata[k] for k in RULES}
+    return option(None, f"{f.metadata['help']} (default: {default}{extra}; with --resume: {resume})", **rule)
 
 
 @dataclass
@@ -393,8 +425,8 @@ class TrainCommand:
     seed: int | None = _given_only("seed")
     steps: int | None = _given_only("steps")
     preset: str = option("paper", f"One of {', '.join(PRESETS)} (paper: the paper's budget; cpu: about an hour on "
-                         "2 CPU cores; smoke: minutes); ignored with --resume.")
-    run_dir: str | None = option(None, "Run folder (default: checkpoints/<task>-<method>-seed<N>).")
+                         "2 CPU cores; smoke: minutes); ignored with --resume.", choices=lambda: PRESETS)
+    run_dir: str | None = option(None, "Run folder (default: checkpoints/<task>-<method>-seed<N>).", path="out")
     device: str | None = _given_only("device")
     resume: bool = option(False, "Continue an interrupted run from its snapshot, with the config it was started "
                           "with (options given must agree, except --steps and --device).")
@@ -407,8 +439,11 @@ class TrainCommand:
         return {k: v for k, v in {**named, **(self.overrides or {})}.items() if v is not None}
 
     def validate(self) -> None:
-        """Raise UsageError on both --resume and --force (``run_train`` checks the rest)."""
+        """Raise UsageError on both --resume and --force, or a value outside its field's range
+        (``run_train`` checks the rest: the task and method, and the config as a whole)."""
         runs.check_flags(self.resume, self.force)
+        check_fields(self)
+        check_given(TrainConfig, self.overrides or {})
 
 
 def run_train(cmd: TrainCommand) -> TrainResult:

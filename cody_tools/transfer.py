@@ -141,16 +141,17 @@ def run_transfer(cfg: TransferConfig) -> TransferResult:
     frozen = replace(base, **nets, encoder_init=str(ckpt.resolve()), freeze_encoder=not cfg.finetune)
     arm = {a: runs.transfer_arm(run_dir, cfg.seed, a) for a in ("transfer", "baseline")}
     seed_dir = arm["transfer"].parent
-    runs.prepare_seed_folder(seed_dir, cfg.resume, cfg.force)
-    source_method = trained_as({**enc.meta.get("config", {}), "method": enc.meta["method"]})
-    runs.write_json(seed_dir, runs.TRANSFER_INFO, {
-        "transfer": asdict(cfg), "checkpoint": str(ckpt), "source_task": src, "source_method": source_method,
-        "mode": "finetuned" if cfg.finetune else "frozen"})
-    _train_arm(frozen, arm["transfer"], cfg)
     baseline_eval = None
-    if baseline:
-        _train_arm(replace(base, method=baseline), arm["baseline"], cfg)
-        baseline_eval = runs.read_eval(arm["baseline"])
+    with runs.writer_lock(seed_dir) as existed:  # one writer per seed folder; each arm locks its own too
+        runs.prepare_seed_folder(seed_dir, cfg.resume, cfg.force, existed)
+        source_method = trained_as({**enc.meta.get("config", {}), "method": enc.meta["method"]})
+        runs.write_json(seed_dir, runs.TRANSFER_INFO, {
+            "transfer": asdict(cfg), "checkpoint": str(ckpt), "source_task": src, "source_method": source_method,
+            "mode": "finetuned" if cfg.finetune else "frozen"})
+        _train_arm(frozen, arm["transfer"], cfg)
+        if baseline:
+            _train_arm(replace(base, method=baseline), arm["baseline"], cfg)
+            baseline_eval = runs.read_eval(arm["baseline"])
     transfer_eval = runs.read_eval(arm["transfer"])
     plot = transfer_png(run_dir, f"{src} -> {dst} ({cfg.method} encoder, {'finetuned' if cfg.finetune else 'frozen'})")
     return TransferResult(run_dir, transfer_eval, baseline_eval, plot,
