@@ -78,6 +78,12 @@ class Stream:
     def flush(self) -> None:
         pass
 
+    def seek(self, offset: int, whence: int = os.SEEK_SET) -> int:
+        return os.lseek(self.fd, offset, whence)
+
+    def tell(self) -> int:
+        return os.lseek(self.fd, 0, os.SEEK_CUR)
+
 
 def _mb(n: int) -> str:
     return f"{n / 1e6:.1f} MB"

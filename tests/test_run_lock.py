@@ -102,8 +102,8 @@ def _rows(path: Path) -> list[int]:
 
 @pytest.mark.slow
 def test_two_cody_train_processes_then_kill_9_and_resume(tmp_path):
-    """A real `cody train` writes; a second one (new, --resume, --force) is refused; the first
-    is killed with SIGKILL; --resume takes its lock over and continues from its snapshot."""
+    """A real `cody train` writes; a second `cody train --resume` is refused; the first is
+    killed with SIGKILL; --resume takes its lock over and continues from its snapshot."""
     run = tmp_path / "run"
     cody = [sys.executable, "-c", "import sys; from cli.main import main; sys.argv[0] = 'cody'; main()"]
     tiny = ["train", "--method", "pixel-sac", "--episode-length", "80", "--init-steps", "40", "--eval-every", "80",
@@ -118,12 +118,12 @@ def test_two_cody_train_processes_then_kill_9_and_resume(tmp_path):
         while not (run / runs.SNAPSHOT).exists():
             assert first.poll() is None and time.time() < deadline, "the first run did not write its snapshot"
             time.sleep(0.1)
-        for extra in ([], ["--resume"], ["--force"]):
-            second = subprocess.run(cody + tiny + ["--steps", "160"] + extra, cwd=ROOT, env=env,
-                                    capture_output=True, text=True, timeout=240)
-            lines = second.stderr.strip().splitlines()
-            assert second.returncode == 2 and len(lines) == 1, second.stderr
-            assert f"run folder {run} is being written by another process (pid {first.pid}" in lines[0]
+        # (a new run and --force are refused the same way: the test above, in one process fewer)
+        second = subprocess.run(cody + tiny + ["--steps", "160", "--resume"], cwd=ROOT, env=env,
+                                capture_output=True, text=True, timeout=240)
+        lines = second.stderr.strip().splitlines()
+        assert second.returncode == 2 and len(lines) == 1, second.stderr
+        assert f"run folder {run} is being written by another process (pid {first.pid}" in lines[0]
         assert first.poll() is None and (run / runs.SNAPSHOT).exists()
     finally:
         kill9(first)
