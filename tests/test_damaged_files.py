@@ -27,7 +27,8 @@ pytestmark = pytest.mark.usefixtures("one_thread")
 LOADERS = {"encoder.pt": load_encoder, "policy.pt": load_policy, "snapshot.pt": load_snapshot}
 # the agents shipped in checkpoints/ (docs/checkpoints.md), written before digests existed
 SHIPPED = [Path(__file__).resolve().parent.parent / "checkpoints" / name / file
-           for name in ("cartpole-balance-cody", "cartpole-balance-pixel-sac", "cartpole-balance-rad", "walker-walk-cody")
+           for name in ("cartpole-balance-cody", "cartpole-balance-pixel-sac", "cartpole-balance-rad",
+                        "walker-walk-cody")
            for file in ("encoder.pt", "policy.pt")]
 
 

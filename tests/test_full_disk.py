@@ -24,7 +24,8 @@ LIMITED = ("import resource, signal, sys\nsignal.signal(signal.SIGXFSZ, signal.S
            "hard = resource.getrlimit(resource.RLIMIT_FSIZE)[1]\n"
            "resource.setrlimit(resource.RLIMIT_FSIZE, (int(sys.argv[1]), hard))\n")
 SAVE = LIMITED + ("import torch\nfrom cody_tools.checkpoints import save_files\n"
-                  "save_files([(sys.argv[2], {'format': 'x', 'a': torch.ones(int(sys.argv[3]), dtype=torch.uint8)})])\n")
+                  "payload = {'format': 'x', 'a': torch.ones(int(sys.argv[3]), dtype=torch.uint8)}\n"
+                  "save_files([(sys.argv[2], payload)])\n")
 CODY = LIMITED + "sys.argv = ['cody'] + sys.argv[2:]\nfrom cli.main import main\nmain()\n"
 
 
