@@ -12,7 +12,8 @@ from .common import config_command
 
 @config_command(SweepConfig, train_options=("task", "method", "seed", "steps", "progress"))
 def sweep_command(cfg: SweepConfig) -> None:
-    """Train every task x method x seed as Ray tasks; finished runs are skipped, interrupted ones resumed.
+    """Train every task x method x seed as Ray tasks; finished runs are skipped, interrupted ones resumed,
+    and the runs of a Ray node lost mid-sweep resubmitted to the nodes left (from their last snapshot).
 
     Any training-config field (e.g. --batch-size, --amp, --aux-lr) applies to every run.
     """

@@ -2,24 +2,26 @@
 
 Each run is one Ray task that calls the same ``train()`` as `cody train` and writes the usual
 run folder under the sweep root. Finished runs are skipped; interrupted ones resume from
-their snapshot; a failed run is reported with its error and log, and the others go on.
+their snapshot; a failed run is reported with its error and log, and the others go on. A run
+whose Ray node is lost is resubmitted to the nodes left and resumes from its last snapshot.
 """
 
 from __future__ import annotations
 
+import io
 import json
 import traceback
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
 from .config import PRESETS, make_config
-from .envs import get_task
+from .envs import get_task, task_names
 from .errors import UsageError
 from .fileio import atomic_write_text
 from . import runs
 from .methods import METHODS
-from .options import option
+from .options import SEED, option
 
 STATES = ("pending", "running", "done", "skipped", "failed")
 
@@ -28,16 +30,21 @@ STATES = ("pending", "running", "done", "skipped", "failed")
 class SweepConfig:
     """Options of ``run_sweep`` (and `cody sweep`)."""
 
-    tasks: list[str] = option(..., "Comma-separated tasks, e.g. cartpole-swingup,walker-walk.", comma_list=True)
-    methods: list[str] = option(..., f"Comma-separated methods, of: {', '.join(METHODS)}.", comma_list=True)
-    seeds: list[int] = option([1, 2, 3, 4, 5], "Seeds: 1-5, or 1,2,3.", parse=lambda t: parse_seeds(t))
-    steps: int | None = option(None, "Environment steps per run (default: the preset's).")
-    preset: str = option("paper", f"Training preset of every run: {', '.join(PRESETS)}.")
-    root: str | None = option(None, "Sweep folder (default: checkpoints/sweeps/<name>).")
+    tasks: list[str] = option(..., "Comma-separated tasks, e.g. cartpole-swingup,walker-walk.", comma_list=True,
+                              choices=task_names)
+    methods: list[str] = option(..., f"Comma-separated methods, of: {', '.join(METHODS)}.", comma_list=True,
+                                choices=lambda: METHODS)
+    seeds: list[int] = option([1, 2, 3, 4, 5], "Seeds: 1-5, or 1,2,3.", parse=lambda t: parse_seeds(t), **SEED)
+    steps: int | None = option(None, "Environment steps per run (default: the preset's).", low=0)
+    preset: str = option("paper", f"Training preset of every run: {', '.join(PRESETS)}.",
+                         choices=lambda: PRESETS)
+    root: str | None = option(None, "Sweep folder (default: checkpoints/sweeps/<name>).", path="out")
     address: str | None = option(None, "auto or ray://HOST:PORT to join a cluster (default: start Ray locally).")
-    gpus_per_run: float = option(0.0, "GPUs per run; fractions share a card (e.g. 0.5).")
-    cpus_per_run: float = option(2.0, "CPUs per run.")
-    max_concurrent: int | None = option(None, "At most this many runs at once.")
+    gpus_per_run: float = option(0.0, "GPUs per run; fractions share a card (e.g. 0.5).", low=0, high=64)
+    cpus_per_run: float = option(2.0, "CPUs per run.", above=0, high=1024)
+    max_concurrent: int | None = option(None, "At most this many runs at once.", low=1)
+    node_retries: int = option(3, "Times a run is resubmitted after its Ray node is lost (it resumes from its "
+                               "last snapshot).", low=0)
     overrides: dict[str, Any] = option({}, "TrainConfig fields for every run (the CLI's config options).", cli=False)
 
     def validate(self) -> None:
@@ -53,6 +60,8 @@ class SweepConfig:
                              f"{self.gpus_per_run}")
         if self.max_concurrent is not None and self.max_concurrent < 1:
             raise UsageError(f"--max-concurrent must be at least 1, got {self.max_concurrent}")
+        if self.node_retries < 0:
+            raise UsageError(f"--node-retries must be at least 0, got {self.node_retries}")
 
 
 @dataclass
@@ -68,6 +77,8 @@ class RunSpec:
     log: str = ""
     step: int = 0
     last_eval: float | None = None
+    # each Ray node lost under this run: "node <ip> (<id>) at env step <N>"
+    lost_nodes: list[str] = field(default_factory=list)
 
 
 def parse_seeds(text: str) -> list[int]:
@@ -105,8 +116,77 @@ def plan(cfg: SweepConfig) -> tuple[Path, list[RunSpec]]:
     return root, specs
 
 
+class _RunLog(io.TextIOBase):
+    """``<run_dir>/sweep.log`` as a text stream that survives the start of a fresh run.
+
+    ``train(force=True)`` empties a fresh run's folder and then writes a new config.json, so
+    what is written before that is held here and appended to the file once a config.json
+    other than the one found at the start exists (or at close).
+    """
+
+    def __init__(self, path: Path, ready: bool) -> None:
+        self.path, self._held, self._file = path, [], None
+        self._stale = self._config()
+        if ready:
+            self._open()
+
+    def _config(self) -> tuple[int, int] | None:
+        """config.json's inode and mtime (it is written by rename: a new one has a new inode)."""
+        try:
+            st = (self.path.parent / runs.CONFIG).stat()
+        except FileNotFoundError:
+            return None
+        return st.st_ino, st.st_mtime_ns
+
+    def _open(self) -> None:
+        self._file = self.path.open("a")
+        self._file.write("".join(self._held))
+        self._file.flush()
+        self._held.clear()
+
+    def writable(self) -> bool:
+        return True
+
+    def check(self, _step: int = 0) -> None:
+        """Start writing the file once the run's new config.json exists (train's callback)."""
+        if self._file is None and self._config() not in (None, self._stale):
+            self._open()
+
+    def write(self, text: str) -> int:
+        self.check()
+        if self._file is None:
+            self._held.append(text)
+        else:
+            self._file.write(text)
+            self._file.flush()
+        return len(text)
+
+    def close(self) -> None:
+        if self._file is None:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._open()
+        self._file.close()
+        super().close()
+
+
+def _where() -> str:
+    """This process's Ray node and pid, for sweep.log ("node 10.0.0.2 (1a2b3c4d5e6f), pid 123")."""
+    import os
+
+    try:
+        import ray
+
+        ctx = ray.get_runtime_context()
+        return f"node {ray.util.get_node_ip_address()} ({ctx.get_node_id()[:12]}), pid {os.getpid()}"
+    except Exception:  # not in a Ray worker
+        return f"pid {os.getpid()}"
+
+
 def train_one(cfg_dict: dict[str, Any], run_dir: str) -> dict[str, Any]:
-    """Body of one Ray task: train (or resume) one run, logging to ``<run_dir>/sweep.log``."""
+    """Body of one Ray task: train (or resume) one run, logging to ``<run_dir>/sweep.log``.
+
+    Each attempt logs the node it runs on and where it starts from.
+    """
     import contextlib
     import os
 
@@ -116,16 +196,19 @@ def train_one(cfg_dict: dict[str, Any], run_dir: str) -> dict[str, Any]:
 
     cfg = TrainConfig(**cfg_dict)
     path = Path(run_dir)
+    resume = (path / runs.SNAPSHOT).is_file()
     path.mkdir(parents=True, exist_ok=True)
-    log = path / "sweep.log"
-    with log.open("a") as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
+    log = _RunLog(path / "sweep.log", ready=resume)
+    with log, contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
+        start = (f"resuming from its snapshot (eval.csv at env step {runs.status(path, cfg.steps).step})"
+                 if resume else "from the start")
+        print(f"sweep: {_where()}, {start}", flush=True)
         try:
-            resume = (path / runs.SNAPSHOT).is_file()
-            train(cfg, path, resume=resume, force=not resume)
-            return {"state": "done", "error": "", "log": str(log)}
+            train(cfg, path, resume=resume, force=not resume, callback=log.check)
+            return {"state": "done", "error": "", "log": str(log.path)}
         except Exception as exc:  # reported; the other runs go on
-            traceback.print_exc(file=f)
-            return {"state": "failed", "error": f"{type(exc).__name__}: {exc}", "log": str(log)}
+            traceback.print_exc(file=log)
+            return {"state": "failed", "error": f"{type(exc).__name__}: {exc}", "log": str(log.path)}
 
 
 def _probe(path: str, token: str) -> str:
@@ -137,17 +220,21 @@ def _probe(path: str, token: str) -> str:
     return socket.gethostname()
 
 
-def check_shared_root(ray, root: Path, timeout_s: float = 120.0) -> int:
+def check_shared_root(ray, root: Path, timeout_s: float = 600.0) -> int:
     """Make sure every Ray node writes run folders where the driver reads them.
 
     A probe task pinned to each alive node writes a file under ``root``; the driver must then
     read every one. A node whose file the driver cannot see has ``root`` on storage of its own.
 
+    The probe waits for each node to start a worker (which the runs then reuse): on a busy
+    machine that is minutes, hence the long ``timeout_s``.
+
     Returns:
         the number of nodes checked.
 
     Raises:
-        UsageError: naming the root and a node that does not share it.
+        UsageError: naming the root and a node that does not share it, or a node that did not
+            run its probe within ``timeout_s``.
     """
     import uuid
 
@@ -159,7 +246,13 @@ def check_shared_root(ray, root: Path, timeout_s: float = 120.0) -> int:
     paths = {n["NodeID"]: root / f".probe-{n['NodeID'][:16]}" for n in nodes}
     refs = [probe.options(scheduling_strategy=NodeAffinitySchedulingStrategy(n["NodeID"], soft=False))
             .remote(str(paths[n["NodeID"]]), token) for n in nodes]
-    ray.get(refs, timeout=timeout_s)
+    ready, _ = ray.wait(refs, num_returns=len(refs), timeout=timeout_s)
+    late = [n for n, ref in zip(nodes, refs) if ref not in ready]
+    if late:
+        raise UsageError(f"sweep root check: {len(late)} of {len(nodes)} Ray nodes (e.g. "
+                         f"{late[0].get('NodeManagerAddress', late[0]['NodeID'])}) ran no probe task within "
+                         f"{timeout_s:.0f} s; see `ray status` for nodes that are down or overloaded")
+    ray.get(refs)
     unseen = [n for n in nodes if not paths[n["NodeID"]].is_file() or paths[n["NodeID"]].read_text() != token]
     for path in paths.values():
         path.unlink(missing_ok=True)
@@ -186,9 +279,11 @@ def run_sweep(cfg: SweepConfig, on_update: Callable[[list[RunSpec]], None] | Non
               poll_s: float = 2.0, task_fn: Callable[[dict, str], dict] = train_one) -> tuple[Path, list[RunSpec]]:
     """Run the grid on Ray (local, or the cluster at ``cfg.address``) and return each run's state.
 
-    A run whose worker process dies is reported failed with Ray's reason (it is not retried:
-    run the sweep again to resume it); the other runs go on. ``task_fn`` is the body of each
-    Ray task (``train_one``; tests pass their own).
+    A run whose Ray node is lost (Ray's NodeDiedError) is resubmitted, up to ``cfg.node_retries``
+    times, and resumes from its last snapshot on a node that is left. A run whose worker
+    process dies on a live node is reported failed with Ray's reason (it is not retried: run the
+    sweep again to resume it); the other runs go on. ``task_fn`` is the body of each Ray task
+    (``train_one``; tests pass their own).
 
     Raises:
         UsageError: bad grid options.
@@ -224,8 +319,8 @@ def run_sweep(cfg: SweepConfig, on_update: Callable[[list[RunSpec]], None] | Non
             done, _ = ray.wait(list(running), num_returns=1, timeout=poll_s)
             for ref in done:
                 spec = running.pop(ref)
-                out = _result(ray, ref, spec)
-                spec.state, spec.error, spec.log = out["state"], out["error"], out["log"]
+                if _settle(spec, _result(ray, ref, spec), cfg.node_retries):
+                    waiting.insert(0, spec)  # ahead of runs not yet started: it has work to keep
             for spec in specs:
                 if spec.state == "running" or spec in todo:
                     _refresh(spec, configs[spec.run_dir].steps)
@@ -238,34 +333,57 @@ def run_sweep(cfg: SweepConfig, on_update: Callable[[list[RunSpec]], None] | Non
     return root, specs
 
 
+def _settle(spec: RunSpec, out: dict[str, Any], retries: int) -> bool:
+    """Record what a finished task returned; True when the run is to be submitted again."""
+    lost = out.pop("lost_node", None)
+    if lost is not None:
+        spec.lost_nodes.append(f"{lost} at env step {spec.step}")
+        if len(spec.lost_nodes) <= retries:
+            spec.state, spec.error = "pending", ""
+            return True
+        out = {**out, "state": "failed", "error": f"its Ray node was lost {len(spec.lost_nodes)} times "
+                                                  f"(--node-retries {retries}); last: {lost}"}
+    spec.state, spec.error, spec.log = out["state"], out["error"], out["log"]
+    return False
+
+
 def _result(ray, ref, spec: RunSpec) -> dict[str, Any]:
     """What a finished task returned; a task whose worker died (OOM, segfault, os._exit) is a
-    failed run with the exit reason Ray gives, and the sweep goes on."""
+    failed run with the exit reason Ray gives, and the sweep goes on; one whose node died
+    carries ``lost_node`` ("node <ip> (<id>)")."""
+    log = str(Path(spec.run_dir) / "sweep.log")
     try:
         return ray.get(ref)
+    except ray.exceptions.NodeDiedError as exc:
+        text = str(exc)
+        ip = text.split("Node IP: ", 1)[1].split(",", 1)[0] if "Node IP: " in text else "?"
+        node = text.split("node ID: ", 1)[1][:12] if "node ID: " in text else "?"
+        return {"state": "failed", "error": "", "log": log, "lost_node": f"node {ip} ({node})"}
     except Exception as exc:  # ray.exceptions.WorkerCrashedError, RayTaskError, ...
         reason = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        return {"state": "failed", "error": f"worker died: {type(exc).__name__}: {reason[:300]}",
-                "log": str(Path(spec.run_dir) / "sweep.log")}
+        return {"state": "failed", "error": f"worker died: {type(exc).__name__}: {reason[:300]}", "log": log}
 
 
 def status_table(specs: list[RunSpec]):
-    """A rich Table of the runs: task, method, seed, state, step, last eval."""
+    """A rich Table of the runs: task, method, seed, state, step, last eval, lost nodes."""
     from rich.table import Table
 
     t = Table(title="sweep")
-    for col in ("task", "method", "seed", "state", "env step", "last eval"):
+    for col in ("task", "method", "seed", "state", "env step", "last eval", "nodes lost"):
         t.add_column(col)
     colors = {"done": "green", "skipped": "cyan", "failed": "red", "running": "yellow", "pending": "white"}
     for s in specs:
         t.add_row(s.task, s.method, str(s.seed), f"[{colors[s.state]}]{s.state}[/]", str(s.step),
-                  "-" if s.last_eval is None else f"{s.last_eval:.1f}")
+                  "-" if s.last_eval is None else f"{s.last_eval:.1f}", str(len(s.lost_nodes)))
     return t
 
 
 def summarize(specs: list[RunSpec]) -> str:
-    """One line of counts, then one line per failed run with its error and log."""
+    """One line of counts, one line per failed run with its error and log, and one per run that
+    was resubmitted after a lost node."""
     counts = {st: sum(s.state == st for s in specs) for st in STATES}
     lines = [", ".join(f"{n} {st}" for st, n in counts.items() if n)]
     lines += [f"failed: {s.run_dir}: {s.error} (log: {s.log})" for s in specs if s.state == "failed"]
+    lines += [f"resubmitted after a lost node: {s.run_dir}: {'; '.join(s.lost_nodes)} (resumed from its last "
+              f"snapshot)" for s in specs if s.lost_nodes and s.state != "failed"]
     return "\n".join(lines)
