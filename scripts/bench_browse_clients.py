@@ -68,7 +68,7 @@ def main() -> None:
     try:
         with sync_playwright() as p:
             browser = pages.launch(p)
-            opened = [pages.open_page(browser, url) for _ in range(args.pages)]
+            opened = pages.open_pages(browser, url, args.pages)
             targets = pages.spread_order(pages.point_targets(opened[0]))
             misses, trips, switches = 0, [], 0
             cursor = [i for i in range(args.pages)]   # each page walks the targets from its own start

@@ -168,7 +168,7 @@ def test_eight_pages_keep_their_own_selections_and_the_server_memory_stays_bound
 
     server = BrowseProcess(smoke_run)
     try:
-        opened = [pages.open_page(chromium, server.url) for _ in range(PAGES)]
+        opened = pages.open_pages(chromium, server.url, PAGES)
         assert wait_until(lambda: f"({PAGES} open)" in " ".join(server.lines), 10), server.lines
         targets = pages.spread_order(pages.point_targets(opened[0]))  # every page has the same camera
         assert len(targets) >= PAGES, f"only {len(targets)} blobs of points drawn"
@@ -177,7 +177,7 @@ def test_eight_pages_keep_their_own_selections_and_the_server_memory_stays_bound
             """Each page clicks its own point; every page then still shows the row it selected."""
             rows = [click_some_point(page, np.roll(targets, -(i + shift), axis=0))
                     for i, page in enumerate(opened)]
-            assert [pages.shown_row(page) for page in opened] == rows, "a click moved another page's selection"
+            assert [pages.settled_row(page) for page in opened] == rows, "a click moved another page's selection"
             return rows
 
         def switch_colourings(shift: int) -> None:

@@ -21,9 +21,12 @@ CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
                  "--use-gl=swiftshader", "--enable-unsafe-swiftshader",
-                 "--disable-renderer-backgrounding", "--disable-background-timer-throttling"]
+                 # several pages at once: none is paused for being behind another
+                 "--disable-renderer-backgrounding", "--disable-background-timer-throttling",
+                 "--disable-backgrounding-occluded-windows"]
 VIEWPORT = {"width": 900, "height": 700}
 GIZMO = 80   # px: viser's orientation axes, bottom left of the scene
+CLOSE_NOTICES_JS = "() => document.querySelectorAll('.mantine-Notification-closeButton').forEach(b => b.click())"
 ROW_JS = "() => { const m = document.body.innerText.match(/\\brow (\\d+)/); return m ? Number(m[1]) : null; }"
 ROW_CHANGED_JS = ("(before) => { const m = document.body.innerText.match(/\\brow (\\d+)/);"
                   " return m !== null && Number(m[1]) !== before; }")
@@ -41,25 +44,37 @@ def screenshot(page: Any) -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(page.screenshot())).convert("RGB")).astype(np.int16)
 
 
-def open_page(browser: Any, url: str, timeout_s: float = 60.0) -> Any:
+def open_page(browser: Any, url: str, timeout_s: float = 180.0) -> Any:
     """A new page (its own browser context) on ``url``, its panel built and its cloud drawn.
 
     Returns:
         The page; ``page.scene_width`` is the width of the scene left of the side panel.
     """
-    page = browser.new_page(viewport=VIEWPORT)
-    page.goto(url)
+    return open_pages(browser, url, 1, timeout_s)[0]
+
+
+def open_pages(browser: Any, url: str, n: int, timeout_s: float = 180.0) -> list[Any]:
+    """``n`` pages on ``url``, each in its own browser context, loading side by side; returned
+    once each has its panel built and its cloud drawn (see ``open_page``)."""
+    opened = [browser.new_page(viewport=VIEWPORT) for _ in range(n)]
+    for page in opened:
+        page.goto(url, wait_until="commit")
+    for page in opened:
+        _wait_drawn(page, url, timeout_s)
+    return opened
+
+
+def _wait_drawn(page: Any, url: str, timeout_s: float) -> None:
     page.wait_for_selector("canvas", timeout=timeout_s * 1000)
     page.get_by_text("Colour by").wait_for(timeout=timeout_s * 1000)
-    for button in page.locator(".mantine-Notification-closeButton").all():  # "software WebGL" notice
-        button.click()
+    page.bring_to_front()
+    page.evaluate(CLOSE_NOTICES_JS)   # the "software WebGL" notice (a script click waits for no frame)
     page.scene_width = int(page.get_by_text("cody browse").first.bounding_box()["x"] - 20)
     end = time.time() + timeout_s
     while len(point_targets(page)) == 0:
         if time.time() > end:
             raise TimeoutError(f"nothing was drawn on {url} in {timeout_s:.0f} s")
         time.sleep(0.3)
-    return page
 
 
 def point_targets(page: Any) -> np.ndarray:
@@ -100,6 +115,13 @@ def shown_row(page: Any) -> int | None:
     return page.evaluate(ROW_JS)
 
 
+def settled_row(page: Any, settle_s: float = 0.5) -> int | None:
+    """``shown_row`` once the page is in front and has had ``settle_s`` to apply what it was sent."""
+    page.bring_to_front()
+    time.sleep(settle_s)
+    return shown_row(page)
+
+
 def click_and_wait(page: Any, xy: np.ndarray, timeout_s: float = 10.0) -> tuple[int | None, float]:
     """Click a pixel and wait until the page shows a selected row other than the one before.
 
@@ -109,6 +131,7 @@ def click_and_wait(page: Any, xy: np.ndarray, timeout_s: float = 10.0) -> tuple[
     """
     from playwright.sync_api import TimeoutError as PlaywrightTimeout
 
+    page.bring_to_front()
     before = shown_row(page)
     start = time.perf_counter()
     page.mouse.click(int(xy[0]), int(xy[1]))
@@ -130,6 +153,7 @@ def legend_title(page: Any) -> str | None:
 
 def choose_coloring(page: Any, coloring: str, timeout_s: float = 10.0) -> None:
     """Pick one of the general colourings in the page's Colour by menu and wait for its legend."""
+    page.bring_to_front()
     page.get_by_label("Colour by", exact=True).click()
     page.get_by_role("option", name=coloring, exact=True).click()
     end = time.time() + timeout_s
