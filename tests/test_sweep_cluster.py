@@ -28,8 +28,8 @@ RAY = str(Path(sys.executable).parent / "ray")
 TINY = ["--episode-length", "80", "--init-steps", "40", "--eval-every", "80", "--eval-episodes", "1",
         "--batch-size", "8", "--replay-capacity", "1000", "--hidden-dim", "32", "--num-filters", "8",
         "--latent-dim", "16", "--no-tensorboard"]
-# Ray's own start-up timeouts (GCS connection and port file, raylet), raised from 30 s for a
-# loaded 2-core machine; the readiness wait and the one retry below bound the rest. Ray starts its
+# Ray's own start-up timeouts (the GCS port file and connection: 30 s by default; the raylet's),
+# raised for a loaded 2-core machine; the readiness wait and the one retry below bound the rest. Ray starts its
 # workers at niceness 15: beside busy processes they get a few percent of a core (importing torch
 # then takes minutes), so the test's workers run at the niceness of everything else
 START_ENV = {"RAY_gcs_server_port_wait_time_s": "120", "RAY_raylet_start_wait_time_s": "120",
@@ -88,7 +88,7 @@ def _kill(procs: dict[int, str], sig: int) -> None:
             pass
 
 
-def _stop_own_cluster(marks: tuple[str, ...], wait: float = 30.0) -> None:
+def _stop_own_cluster(marks: tuple[str, ...], wait: float = 10.0) -> None:
     """End the processes of this test's cluster only: those whose command line names its temp
     dir or one of its ports, and their descendants (a researcher's own Ray is left alone)."""
     known = _tree(marks)
@@ -299,7 +299,8 @@ def test_sweep_on_two_nodes_survives_losing_one(two_node_cluster, tmp_path):
     assert lost[str(other)] == []
     # the second attempt ran on the node left (the head: where the other run trained)
     assert _attempts(on_lost) == [lost_node, _attempts(other)[0]], (on_lost / "sweep.log").read_text()
-    resumed = re.findall(r"resuming from its snapshot \(eval.csv at env step (\d+)\)", (on_lost / "sweep.log").read_text())
+    log = (on_lost / "sweep.log").read_text()
+    resumed = re.findall(r"resuming from its snapshot \(eval.csv at env step (\d+)\)", log)
     assert len(resumed) == 1 and int(resumed[0]) >= every, "the second attempt resumed, not restarted"
     for run in runs:  # no gap and no step twice: the evaluations and the episodes of one unbroken run
         assert _steps(run / "eval.csv") == list(range(0, steps + 1, every)), run
