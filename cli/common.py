@@ -11,7 +11,7 @@ import typer
 
 from cody_tools.errors import CheckpointError, NonFiniteLossError, UsageError, WriteFailedError
 from cody_tools.config import TrainConfig
-from cody_tools.options import field_default
+from cody_tools.options import check_fields, check_given, field_default, flag_name
 
 USAGE_ERRORS = (UsageError, CheckpointError)  # UnknownTaskError is a UsageError
 
@@ -79,6 +79,8 @@ def _shown(f: dataclasses.Field) -> Any:
 def _from_text(f: dataclasses.Field, value: Any) -> Any:
     if not isinstance(value, str):
         return value
+    if not value.strip() and not f.metadata.get("empty_ok"):
+        raise UsageError(f"{flag_name(f)} is empty; give a value (see --help)")
     if f.metadata.get("parse"):
         return f.metadata["parse"](value)
     if f.metadata.get("comma_list"):
@@ -112,13 +114,18 @@ def config_command(config_cls: type, train_options: tuple[str, ...] | None = Non
             given = {f.name: kwargs.pop(f.name) for f in train_fields}
             values = {f.name: _from_text(f, kwargs[f.name]) for f in fields}
             if train_fields:
-                values["overrides"] = {k: v for k, v in given.items() if v is not None}
+                values["overrides"] = {k: _from_text(f, given[k]) for f in train_fields
+                                       if (k := f.name) in given and given[k] is not None}
+                check_given(TrainConfig, values["overrides"])
             cfg = config_cls(**values)
+            check_fields(cfg, [f.name for f in fields])  # each option's declared range (options.py)
             if hasattr(cfg, "validate"):
                 cfg.validate()
             return body(cfg, **passed)
 
         wrapped = handle_errors(command)
+        wrapped.config_class = config_cls  # what the bad-values test walks (tests/test_bad_values.py)
+        wrapped.train_fields = tuple(f.name for f in train_fields)
         params += [p.replace(kind=inspect.Parameter.KEYWORD_ONLY) for p in extras]
         wrapped.__signature__ = inspect.Signature(params)
         wrapped.__annotations__ = {p.name: p.annotation for p in params}

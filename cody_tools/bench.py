@@ -21,7 +21,7 @@ from .bench_reference import AUTHORS_PASSES, AuthorsPassesUpdate
 from .augment import random_shift
 from .config import ENCODER_UPDATES, make_config
 from .device import device_name, resolve_device
-from .envs import get_task, make_env
+from .envs import get_task, make_env, task_names
 from .errors import UsageError
 from .options import option
 from .methods import METHODS, get_method
@@ -36,21 +36,21 @@ FROZEN = "transfer[frozen, cached latents]"
 class BenchConfig:
     """What ``run_bench`` measures (and the options of `cody bench`)."""
 
-    task: str = option("cartpole-swingup", "Task whose action space and env are used.")
+    task: str = option("cartpole-swingup", "Task whose action space and env are used.", choices=task_names)
     methods: list[str] = option(["cody", "curl", "pixel-sac", "rad"],
                                 "Comma-separated methods; pixel-sac is always added for the ratios.",
-                                comma_list=True)
+                                comma_list=True, choices=lambda: METHODS)
     encoder_updates: list[str] = option(list(ENCODER_UPDATES), "Encoder updates to time for methods with an "
                                         "auxiliary loss (separate, joint); joint rows carry the suffix joint in brackets.",
-                                        comma_list=True)
+                                        comma_list=True, choices=lambda: ENCODER_UPDATES)
     reference: bool = option(True, "Also time CoDy with the authors' pass structure (3 online fwd, 3 target "
                              "fwd, 2 bwd), for the x authors' passes column.")
     frozen: bool = option(True, "Also time the frozen-encoder transfer update on cached latents (no encoder pass).")
-    batch: int = option(128, "Batch size of every update.")
-    device: str = option("auto", "auto, cpu or cuda.")
-    repeats: int = option(10, "Timed updates per method (after warm-up).")
-    warmup: int = option(2, "Untimed updates per method first.")
-    env_steps: int = option(50, "Timed environment steps.")
+    batch: int = option(128, "Batch size of every update.", low=1, high=65_536)
+    device: str = option("auto", "auto, cpu or cuda.", check=resolve_device)
+    repeats: int = option(10, "Timed updates per method (after warm-up).", low=1, high=100_000)
+    warmup: int = option(2, "Untimed updates per method first.", low=0, high=100_000)
+    env_steps: int = option(50, "Timed environment steps.", low=0, high=1_000_000)
     amp: bool = option(False, "bfloat16 autocast.")
     compile: bool = option(False, "torch.compile the encoders (compiles first).")
     overrides: dict[str, Any] = option({}, "TrainConfig fields for every agent.", cli=False)

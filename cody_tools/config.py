@@ -11,15 +11,23 @@ import json
 from dataclasses import dataclass
 from typing import Any
 
+from .device import resolve_device
 from .envs import TASKS, TaskSpec, get_task
 from .errors import UsageError
 from .losses import OBJECTIVES, Objective
 from .methods import MethodSpec, get_method
-from .options import option
+from .options import SEED, check_fields, option
 
 
-def _f(default: Any, help: str, group: str) -> Any:
-    return option(default, help, group=group)
+def _f(default: Any, help: str, group: str, **rule: Any) -> Any:
+    return option(default, help, group=group, **rule)
+
+
+POSITIVE = {"low": 1}
+NON_NEGATIVE = {"low": 0}
+RATE = {"above": 0}
+FRACTION = {"above": 0, "high": 1}
+ENCODER_UPDATES = ("separate", "joint")
 
 
 @dataclass
@@ -27,61 +35,64 @@ class TrainConfig:
     """Everything that defines one training run. Defaults are the paper's values."""
 
     # run
-    task: str = _f("cartpole-swingup", f"Task name `domain-task`: {', '.join(TASKS)}.", "run")
-    method: str = _f("cody", "cody, non-tem, non-pred, non-mv, curl, pixel-sac (vanilla), rad (pixel-sac + random shifts) or state-sac.", "run")
-    seed: int = _f(1, "Seed of networks, replay sampling and environments.", "run")
-    steps: int = _f(500_000, "Training budget in environment steps (simulator frames).", "run")
-    device: str = _f("auto", "auto (CUDA when available), cpu or cuda.", "run")
+    task: str = _f("cartpole-swingup", f"Task name `domain-task`: {', '.join(TASKS)}.", "run", check=get_task)
+    method: str = _f("cody", "cody, non-tem, non-pred, non-mv, curl, pixel-sac (vanilla), rad (pixel-sac + random shifts) or state-sac.", "run", check=get_method)
+    seed: int = _f(1, "Seed of networks, replay sampling and environments.", "run", **SEED)
+    steps: int = _f(500_000, "Training budget in environment steps (simulator frames).", "run", **NON_NEGATIVE)
+    device: str = _f("auto", "auto (CUDA when available), cpu or cuda.", "run", check=resolve_device)
     # environment
-    action_repeat: int = _f(0, "Frames per agent step; 0 = the task's value from the paper.", "env")
-    episode_length: int = _f(1000, "Episode length in environment steps.", "env")
-    frame_stack: int = _f(3, "Number of stacked RGB frames per observation.", "env")
-    image_size: int = _f(84, "Rendered frame height and width in pixels.", "env")
+    action_repeat: int = _f(0, "Frames per agent step; 0 = the task's value from the paper.", "env", low=0, high=100)
+    episode_length: int = _f(1000, "Episode length in environment steps.", "env", **POSITIVE)
+    frame_stack: int = _f(3, "Number of stacked RGB frames per observation.", "env", low=1, high=16)
+    image_size: int = _f(84, "Rendered frame height and width in pixels.", "env", low=16, high=512)
     # replay and schedule
-    batch_size: int = _f(0, "Minibatch size; 0 = the task's value from the paper.", "schedule")
-    replay_capacity: int = _f(100_000, "Replay capacity in transitions.", "schedule")
-    init_steps: int = _f(1000, "Environment steps of uniform random actions before updates start.", "schedule")
-    eval_every: int = _f(10_000, "Evaluate (and checkpoint) every this many environment steps.", "schedule")
-    eval_episodes: int = _f(10, "Episodes per evaluation, deterministic (mean) actions.", "schedule")
-    aug_pad: int = _f(4, "Random shift augmentation range in pixels ([-pad, pad]).", "schedule")
+    batch_size: int = _f(0, "Minibatch size; 0 = the task's value from the paper.", "schedule", **NON_NEGATIVE)
+    replay_capacity: int = _f(100_000, "Replay capacity in transitions.", "schedule", **POSITIVE)
+    init_steps: int = _f(1000, "Environment steps of uniform random actions before updates start.", "schedule", **NON_NEGATIVE)
+    eval_every: int = _f(10_000, "Evaluate (and checkpoint) every this many environment steps.", "schedule", **POSITIVE)
+    eval_episodes: int = _f(10, "Episodes per evaluation, deterministic (mean) actions.", "schedule", **POSITIVE)
+    aug_pad: int = _f(4, "Random shift augmentation range in pixels ([-pad, pad]).", "schedule", low=0, high=32)
     # networks
-    latent_dim: int = _f(50, "Size of the encoder output z.", "networks")
-    num_filters: int = _f(32, "Channels of each of the 4 conv layers (3x3; strides 2,1,1,1).", "networks")
-    hidden_dim: int = _f(1024, "Hidden width of actor and critic MLPs.", "networks")
-    action_embed_dim: int = _f(16, "Size of the action encoder output c.", "networks")
-    action_hidden_dim: int = _f(512, "Hidden width of the action encoder.", "networks")
-    transition_hidden_dim: int = _f(1024, "Hidden width of the transition model.", "networks")
+    latent_dim: int = _f(50, "Size of the encoder output z.", "networks", **POSITIVE)
+    num_filters: int = _f(32, "Channels of each of the 4 conv layers (3x3; strides 2,1,1,1).", "networks", **POSITIVE)
+    hidden_dim: int = _f(1024, "Hidden width of actor and critic MLPs.", "networks", **POSITIVE)
+    action_embed_dim: int = _f(16, "Size of the action encoder output c.", "networks", **POSITIVE)
+    action_hidden_dim: int = _f(512, "Hidden width of the action encoder.", "networks", **POSITIVE)
+    transition_hidden_dim: int = _f(1024, "Hidden width of the transition model.", "networks", **POSITIVE)
     dynamics_layernorm: bool = _f(True, "LayerNorm on action-encoder and transition outputs (authors' code).", "networks")
-    actor_log_std_min: float = _f(-10.0, "Lower bound of the policy's log standard deviation.", "networks")
-    actor_log_std_max: float = _f(2.0, "Upper bound of the policy's log standard deviation.", "networks")
+    actor_log_std_min: float = _f(-10.0, "Lower bound of the policy's log standard deviation.", "networks",
+                                     low=-50, high=10)
+    actor_log_std_max: float = _f(2.0, "Upper bound of the policy's log standard deviation.", "networks",
+                                     low=-50, high=10)
     # optimisation
-    actor_lr: float = _f(1e-3, "Actor learning rate (rho_a).", "optim")
-    critic_lr: float = _f(1e-3, "Critic learning rate (rho_c); also the encoder's step size for the critic loss.", "optim")
-    aux_lr: float = _f(1e-3, "Auxiliary learning rate (rho_e): encoder (auxiliary loss), action encoder, transition model, bilinear W. 1e-3 is the authors' launcher and CURL's value; the paper's table prints 1e-5.", "optim")
-    encoder_update: str = _f("separate", "separate: the encoder takes two Adam steps per update, rho_c on grad L_Q and rho_e on grad L_aux, each in its own optimiser (paper Algorithm 1); joint: one Adam step on grad L_Q + (rho_e/rho_c) grad L_aux (a cheaper approximation, not the paper's).", "optim")
-    alpha_lr: float = _f(1e-4, "Temperature learning rate.", "optim")
-    alpha_beta: float = _f(0.5, "Adam beta1 of the temperature optimiser.", "optim")
-    init_temperature: float = _f(0.1, "Initial SAC temperature alpha.", "optim")
-    discount: float = _f(0.99, "Discount factor gamma.", "optim")
-    critic_tau: float = _f(0.01, "EMA coefficient of the target Q-functions (tau_Q).", "optim")
-    encoder_tau: float = _f(0.05, "EMA coefficient of the target encoder (tau_e).", "optim")
-    transition_tau: float = _f(0.05, "EMA coefficient of the target transition model (paper 0.05; authors' code 0.005).", "optim")
-    target_update_freq: int = _f(2, "Update all target networks every this many gradient steps.", "optim")
-    actor_update_freq: int = _f(2, "Update actor and temperature every this many gradient steps.", "optim")
+    actor_lr: float = _f(1e-3, "Actor learning rate (rho_a).", "optim", **RATE)
+    critic_lr: float = _f(1e-3, "Critic learning rate (rho_c); also the encoder's step size for the critic loss.", "optim", **RATE)
+    aux_lr: float = _f(1e-3, "Auxiliary learning rate (rho_e): encoder (auxiliary loss), action encoder, transition model, bilinear W. 1e-3 is the authors' launcher and CURL's value; the paper's table prints 1e-5.", "optim", **RATE)
+    encoder_update: str = _f("separate", "separate: the encoder takes two Adam steps per update, rho_c on grad L_Q and rho_e on grad L_aux, each in its own optimiser (paper Algorithm 1); joint: one Adam step on grad L_Q + (rho_e/rho_c) grad L_aux (a cheaper approximation, not the paper's).", "optim", choices=lambda: ENCODER_UPDATES)
+    alpha_lr: float = _f(1e-4, "Temperature learning rate.", "optim", **RATE)
+    alpha_beta: float = _f(0.5, "Adam beta1 of the temperature optimiser.", "optim", low=0, high=0.999)
+    init_temperature: float = _f(0.1, "Initial SAC temperature alpha.", "optim", **RATE)
+    discount: float = _f(0.99, "Discount factor gamma.", "optim", low=0, high=1)
+    critic_tau: float = _f(0.01, "EMA coefficient of the target Q-functions (tau_Q).", "optim", **FRACTION)
+    encoder_tau: float = _f(0.05, "EMA coefficient of the target encoder (tau_e).", "optim", **FRACTION)
+    transition_tau: float = _f(0.05, "EMA coefficient of the target transition model (paper 0.05; authors' code 0.005).", "optim", **FRACTION)
+    target_update_freq: int = _f(2, "Update all target networks every this many gradient steps.", "optim", **POSITIVE)
+    actor_update_freq: int = _f(2, "Update actor and temperature every this many gradient steps.", "optim", **POSITIVE)
     amp: bool = _f(False, "bfloat16 autocast for network passes (CUDA, or CPUs with AMX/AVX-512 BF16); losses and optimiser stay float32.", "optim")
     compile: bool = _f(False, "torch.compile the networks (minutes of compilation first; for long runs).", "optim")
     # auxiliary weights
-    mvmi_weight: float = _f(1.0, "Weight of the multi-view InfoNCE loss L_MVMI.", "aux")
-    tmi_weight: float = _f(100.0, "lambda: weight of the temporal InfoNCE loss L_TMI.", "aux")
-    pred_weight: float = _f(1000.0, "eta: weight of the latent prediction loss L_pred.", "aux")
-    curl_weight: float = _f(1.0, "Weight of CURL's contrastive loss.", "aux")
+    mvmi_weight: float = _f(1.0, "Weight of the multi-view InfoNCE loss L_MVMI.", "aux", **NON_NEGATIVE)
+    tmi_weight: float = _f(100.0, "lambda: weight of the temporal InfoNCE loss L_TMI.", "aux", **NON_NEGATIVE)
+    pred_weight: float = _f(1000.0, "eta: weight of the latent prediction loss L_pred.", "aux", **NON_NEGATIVE)
+    curl_weight: float = _f(1.0, "Weight of CURL's contrastive loss.", "aux", **NON_NEGATIVE)
     # transfer
-    encoder_init: str = _f("", "encoder.pt whose weights initialise the encoder (transfer); empty = random init.", "transfer")
+    encoder_init: str = _f("", "encoder.pt whose weights initialise the encoder (transfer); empty = random init.", "transfer",
+                          empty_ok=True, path="in")
     freeze_encoder: bool = _f(False, "Keep the encoder fixed: no gradient, eval mode, in no optimiser; it is also the critic's target encoder.", "transfer")
     # output
     tensorboard: bool = _f(True, "Write TensorBoard event files into the run folder.", "output")
     progress: bool = _f(True, "Show a progress bar on stderr (plain lines each minute and each eval when it is not a terminal).", "output")
-    video_every: int = _f(-1, "Evaluation videos (the first evaluation episode, 256 px, videos/eval_<step>.mp4, and TensorBoard with moviepy): -1 = at the last evaluation only; 0 = none; N > 0 = every N-th evaluation (steps 0, N*eval_every, 2N*eval_every, ...) and the last.", "output")
+    video_every: int = _f(-1, "Evaluation videos (the first evaluation episode, 256 px, videos/eval_<step>.mp4, and TensorBoard with moviepy): -1 = at the last evaluation only; 0 = none; N > 0 = every N-th evaluation (steps 0, N*eval_every, 2N*eval_every, ...) and the last.", "output", low=-1)
 
     def validate(self) -> None:
         """Raise UsageError on the first field that is not allowed (task and method names
@@ -97,23 +108,10 @@ class TrainConfig:
         """
         task = get_task(self.task)
         get_method(self.method)
-        positive = ["episode_length", "frame_stack", "replay_capacity", "eval_every", "eval_episodes",
-                    "latent_dim", "hidden_dim", "target_update_freq", "actor_update_freq"]
-        for name in positive:
-            if getattr(self, name) < 1:
-                raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
-        for name in ("steps", "init_steps", "action_repeat", "batch_size", "aug_pad"):
-            if getattr(self, name) < 0:
-                raise UsageError(f"{name} must be zero or more, got {getattr(self, name)}")
-        for name in ("actor_lr", "critic_lr", "aux_lr", "alpha_lr", "init_temperature"):
-            if not getattr(self, name) > 0:
-                raise UsageError(f"{name} must be positive, got {getattr(self, name)}")
-        if self.video_every < -1:
-            raise UsageError(f"video_every must be -1 (the last evaluation only), 0 (no videos) or "
-                             f"positive (every N-th evaluation), got {self.video_every}")
-        if self.encoder_update not in ENCODER_UPDATES:
-            raise UsageError(f"encoder_update must be one of {', '.join(ENCODER_UPDATES)}, "
-                             f"got {self.encoder_update!r}")
+        check_fields(self)  # each field's declared range (options.py)
+        if self.actor_log_std_min >= self.actor_log_std_max:
+            raise UsageError(f"--actor-log-std-min must be below --actor-log-std-max, got "
+                             f"{self.actor_log_std_min} and {self.actor_log_std_max}")
         cfg = dataclasses.replace(self, task=task.name, action_repeat=self.action_repeat or task.action_repeat,
                                   batch_size=self.batch_size or task.batch_size)
         if cfg.episode_length % cfg.action_repeat:
@@ -160,7 +158,6 @@ PRESET_NOTES: dict[str, str] = {
 }
 
 FIELD_NAMES = tuple(f.name for f in dataclasses.fields(TrainConfig))
-ENCODER_UPDATES = ("separate", "joint")
 # what a config.json written before a field existed meant by it (the behaviour of that version)
 LEGACY_VALUES: dict[str, Any] = {"encoder_update": "joint"}
 # fields of older versions under their new names

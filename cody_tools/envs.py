@@ -75,6 +75,11 @@ TASKS: dict[str, TaskSpec] = {
 ALIASES: dict[str, str] = {"ball-in-cup-catch": "ball_in_cup-catch"}
 
 
+def task_names() -> list[str]:
+    """Every name ``get_task`` accepts: the registry's, then the aliases."""
+    return [*TASKS, *ALIASES]
+
+
 def get_task(name: str) -> TaskSpec:
     """Look up a task by registry name or alias.
 

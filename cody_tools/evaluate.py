@@ -13,10 +13,10 @@ from pathlib import Path
 import numpy as np
 
 from .encoders import load_policy, open_encoder
-from .envs import env_for_checkpoint, get_task, make_env
+from .envs import env_for_checkpoint, get_task, make_env, task_names
 from .errors import UsageError
 from .episodes import Act, reference_act, run_episode
-from .options import option
+from .options import SEED, option
 from .progress import StepProgress
 from .runs import POLICY
 from .video import resolve_checkpoint
@@ -29,12 +29,13 @@ class EvaluateConfig:
     """Options of ``policy_returns`` (and `cody evaluate`)."""
 
     checkpoint: str | None = option(None, "policy.pt, encoder.pt or a run folder; omit it and give --task "
-                                    "for a reference policy.", argument=True)
-    task: str | None = option(None, "Task of a reference policy when no checkpoint is given, e.g. walker-walk.")
+                                    "for a reference policy.", argument=True, path="in")
+    task: str | None = option(None, "Task of a reference policy when no checkpoint is given, e.g. walker-walk.",
+                              choices=task_names)
     policy: str = option("own", "own: the checkpoint's policy.pt, deterministic actions; random: uniform random "
-                         "actions; zero: all-zero actions.")
-    episodes: int = option(10, "Episodes to average over.")
-    seed: int = option(0, "Seed of the environment (initial states) and of random actions.")
+                         "actions; zero: all-zero actions.", choices=lambda: POLICIES)
+    episodes: int = option(10, "Episodes to average over.", low=1, high=100_000)
+    seed: int = option(0, "Seed of the environment (initial states) and of random actions.", **SEED)
     json: bool = option(False, "Print the figures as JSON on stdout instead of a line of text.")
     show_progress: bool = option(True, "Show progress over episodes on stderr.", cli=False)
 

@@ -10,7 +10,7 @@ import warnings
 from dataclasses import dataclass, field
 
 from .errors import UsageError
-from .options import option
+from .options import SEED, option
 
 ENV_OPTIONS = ("frame_stack", "image_size", "action_repeat", "camera_id", "episode_length")
 
@@ -22,14 +22,14 @@ class GymConfig:
     env_id: str | None = option(None, "A Gymnasium id (cody/cartpole-swingup-v0) or a task name; omit it to list "
                                 "the registered ids.", argument=True)
     encoder: str | None = option(None, "Encode observations with this encoder: encoder.pt or its run folder, or an "
-                                 "external encoder's .json/.pt.")
-    frame_stack: int | None = option(None, "Frames per observation (default: the registry's, 3).")
-    image_size: int | None = option(None, "Height and width of observation frames (default: 84).")
-    action_repeat: int | None = option(None, "Simulator steps per agent step (default: the task's).")
-    camera_id: int | None = option(None, "MuJoCo camera of the observations (default: 0).")
-    episode_length: int | None = option(None, "Episode length in simulator steps (default: 1000).")
-    steps: int = option(20, "Agent steps of uniform random actions to run.")
-    seed: int = option(0, "Seed of reset() and of the random actions.")
+                                 "external encoder's .json/.pt.", path="in")
+    frame_stack: int | None = option(None, "Frames per observation (default: the registry's, 3).", low=1, high=16)
+    image_size: int | None = option(None, "Height and width of observation frames (default: 84).", low=16, high=512)
+    action_repeat: int | None = option(None, "Simulator steps per agent step (default: the task's).", low=1, high=100)
+    camera_id: int | None = option(None, "MuJoCo camera of the observations (default: 0).", low=0, high=64)
+    episode_length: int | None = option(None, "Episode length in simulator steps (default: 1000).", low=1)
+    steps: int = option(20, "Agent steps of uniform random actions to run.", low=0, high=1_000_000)
+    seed: int = option(0, "Seed of reset() and of the random actions.", **SEED)
     check: bool = option(False, "Run Gymnasium's check_env on the pixel env first.")
     allow_cross_domain: bool = option(False, "Accept an encoder trained on another domain's scene.")
 

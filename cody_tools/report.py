@@ -530,13 +530,15 @@ def parse_steps(text: str) -> list[int]:
 class ReportConfig:
     """Options of ``make_report`` (and `cody report`)."""
 
-    root: str = option(..., "Folder to search for run folders (config.json + eval.csv).", argument=True)
-    at: list[int] = option([100_000, 500_000], "Comma-separated env steps of the table.", parse=parse_steps)
-    out: str | None = option(None, "Output folder (default: ROOT/report).")
+    root: str = option(..., "Folder to search for run folders (config.json + eval.csv).", argument=True,
+                       path="in")
+    at: list[int] = option([100_000, 500_000], "Comma-separated env steps of the table.", parse=parse_steps, low=1)
+    out: str | None = option(None, "Output folder (default: ROOT/report).", path="out")
     paper: bool = option(True, "Show the paper's numbers beside ours.")
     paper_range: bool = option(False, "Curves on the paper's y axis, [0, 1000] (default: fit the data).")
     markov: str | None = option(None, "markov.json of the source task (cody markov): also write conjecture.md/.csv/.png, "
-                                      "frozen encoders' transfer return at the last --at step against their Markov measures.")
+                                      "frozen encoders' transfer return at the last --at step against their Markov measures.",
+                                path="in")
 
     def validate(self) -> None:
         """Raise UsageError on the first bad option."""

@@ -29,7 +29,7 @@ from .episodes import evaluate, run_episode
 from .encoders import EncoderSource, open_encoder, require_renderable
 from .methods import get_method
 from .metrics import MetricAccumulator
-from .options import field_default, option
+from .options import RULES, check_fields, check_given, field_default, option
 from .progress import StepProgress
 from .replay import ReplayBuffer
 from .seeding import derived_seeds, rng_state, seed_everything, set_rng_state
@@ -412,7 +412,8 @@ def _given_only(name: str, note: str = "") -> Any:
     default = "the preset's" if name == "steps" else field_default(f)
     extra = f"; {note}" if note else ""
     resume = "changes the run's" if name in RESUMABLE_FIELDS else "must be the run's"
-    return option(None, f"{f.metadata['help']} (default: {default}{extra}; with --resume: {resume})")
+    rule = {k: f.metadata[k] for k in RULES}
+    return option(None, f"{f.metadata['help']} (default: {default}{extra}; with --resume: {resume})", **rule)
 
 
 @dataclass
@@ -424,8 +425,8 @@ class TrainCommand:
     seed: int | None = _given_only("seed")
     steps: int | None = _given_only("steps")
     preset: str = option("paper", f"One of {', '.join(PRESETS)} (paper: the paper's budget; cpu: about an hour on "
-                         "2 CPU cores; smoke: minutes); ignored with --resume.")
-    run_dir: str | None = option(None, "Run folder (default: checkpoints/<task>-<method>-seed<N>).")
+                         "2 CPU cores; smoke: minutes); ignored with --resume.", choices=lambda: PRESETS)
+    run_dir: str | None = option(None, "Run folder (default: checkpoints/<task>-<method>-seed<N>).", path="out")
     device: str | None = _given_only("device")
     resume: bool = option(False, "Continue an interrupted run from its snapshot, with the config it was started "
                           "with (options given must agree, except --steps and --device).")
@@ -438,8 +439,11 @@ class TrainCommand:
         return {k: v for k, v in {**named, **(self.overrides or {})}.items() if v is not None}
 
     def validate(self) -> None:
-        """Raise UsageError on both --resume and --force (``run_train`` checks the rest)."""
+        """Raise UsageError on both --resume and --force, or a value outside its field's range
+        (``run_train`` checks the rest: the task and method, and the config as a whole)."""
         runs.check_flags(self.resume, self.force)
+        check_fields(self)
+        check_given(TrainConfig, self.overrides or {})
 
 
 def run_train(cmd: TrainCommand) -> TrainResult:

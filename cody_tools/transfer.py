@@ -7,8 +7,8 @@ from pathlib import Path
 
 from .config import PRESETS, make_config
 from .encoders import EncoderSource, open_encoder, require_renderable
-from .options import option
-from .envs import get_task
+from .options import SEED, option
+from .envs import get_task, task_names
 from .methods import METHODS, trained_as
 from .errors import UsageError
 from .analysis.plots import mean_band, new_figure, save_figure
@@ -35,19 +35,23 @@ def check_baseline(name: str | None) -> str | None:
 class TransferConfig:
     """Options of ``run_transfer`` (and `cody transfer`)."""
 
-    src: str = option(..., "Task the encoder was trained on, e.g. walker-walk.")
-    dst: str = option(..., "Task to learn on the frozen encoder, e.g. walker-run.")
+    src: str = option(..., "Task the encoder was trained on, e.g. walker-walk.", choices=task_names)
+    dst: str = option(..., "Task to learn on the frozen encoder, e.g. walker-run.", choices=task_names)
     ckpt: str | None = option(None, "encoder.pt or its run folder, or an external encoder's .json/.pt (frozen only; "
                               "docs/external.md) (default: checkpoints/<src>-<method>-seed<N>/, "
-                              "else the shipped checkpoints/<src>-<method>/).")
-    method: str = option("cody", "Method of the source run (names the default checkpoint).")
-    seed: int = option(1, "Seed of both new agents.")
-    steps: int | None = option(None, "Environment steps on dst (default: the preset's).")
-    preset: str = option("paper", f"Training preset of both agents: {', '.join(PRESETS)}.")
+                              "else the shipped checkpoints/<src>-<method>/).", path="in")
+    method: str = option("cody", "Method of the source run (names the default checkpoint).",
+                         choices=lambda: METHODS)
+    seed: int = option(1, "Seed of both new agents.", **SEED)
+    steps: int | None = option(None, "Environment steps on dst (default: the preset's).", low=0)
+    preset: str = option("paper", f"Training preset of both agents: {', '.join(PRESETS)}.",
+                         choices=lambda: PRESETS)
     baseline: str | None = option("pixel-sac", f"Scratch baseline on dst: {', '.join(BASELINES)} or none "
-                                  "(pixel-sac: the paper's, no augmentation; rad: SAC + random shifts).")
+                                  "(pixel-sac: the paper's, no augmentation; rad: SAC + random shifts).",
+                                  choices=lambda: [*BASELINES, "none"])
     finetune: bool = option(False, "Train the encoder too (not in the paper).")
-    run_dir: str | None = option(None, "Output folder (default: checkpoints/transfer-<src>-to-<dst>-<method>-seed<N>).")
+    run_dir: str | None = option(None, "Output folder (default: checkpoints/transfer-<src>-to-<dst>-<method>-seed<N>).",
+                                 path="out")
     allow_cross_domain: bool = option(False, "Permit src and dst of different domains.")
     resume: bool = option(False, "Continue interrupted runs from their snapshots.")
     force: bool = option(False, "Replace this seed's existing runs.")

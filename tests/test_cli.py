@@ -78,13 +78,16 @@ def test_help_lists_config_fields():
 
 def test_entry_point_sets_mujoco_gl_only_when_unset(monkeypatch):
     seen = {}
-    monkeypatch.setattr(cli_main, "app", lambda: seen.setdefault("gl", os.environ.get("MUJOCO_GL")))
+    class Command:
+        def main(self, **kw):
+            seen.setdefault("gl", os.environ.get("MUJOCO_GL"))
+    monkeypatch.setattr(cli_main, "_command", lambda: Command())
     monkeypatch.delenv("MUJOCO_GL", raising=False)
-    cli_main.main()
+    cli_main.run([])
     assert seen["gl"] == "egl"
     seen.clear()
     monkeypatch.setenv("MUJOCO_GL", "osmesa")
-    cli_main.main()
+    cli_main.run([])
     assert seen["gl"] == "osmesa"
 
 

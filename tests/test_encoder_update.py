@@ -258,5 +258,5 @@ def test_unknown_encoder_update_is_a_usage_error():
     from cody_tools.errors import UsageError
     from cody_tools.train import resolve_task_settings
 
-    with pytest.raises(UsageError, match="encoder_update must be one of separate, joint, got 'both'"):
+    with pytest.raises(UsageError, match="--encoder-update must be one of separate, joint, got 'both'"):
         resolve_task_settings(tiny_config("cody", encoder_update="both"))

@@ -414,11 +414,12 @@ def test_cli_markov_errors(smoke_run, state_run):
     r = runner.invoke(app, ["markov", str(smoke_run / "encoder.pt"), "--model", "svm"])
     assert r.exit_code == 2 and "'svm'" in r.output
     r = runner.invoke(app, ["markov", str(smoke_run / "encoder.pt"), "--episodes", "2"])
-    assert r.exit_code == 2 and "episodes must be at least 3" in r.output
+    assert r.exit_code == 2 and "--episodes must be from 3 to 10000, got 2" in r.output
     r = runner.invoke(app, ["markov", str(smoke_run / "encoder.pt"), "--policy", "nowhere"])
     assert r.exit_code == 2 and "--policy nowhere" in r.output
-    for args, message in ((["--splits", "0"], "--splits 0"), (["--history", "1,x"], "'x' is not a whole number"),
-                          (["--history", "0"], "--history 0"), (["--workers", "0"], "workers must be at least 1"),
+    for args, message in ((["--splits", "0"], "--splits must be from 1 to 100, got 0"), (["--history", "1,x"], "'x' is not a whole number"),
+                          (["--history", "0"], "--history must be at least 1, got 0"),
+                          (["--workers", "0"], "--workers must be from 1 to 256, got 0"),
                           (["--episodes", "3", "--history", "200"], "--history 200: longer than the shortest")):
         r = runner.invoke(app, ["markov", str(smoke_run / "encoder.pt"), *args])
         assert r.exit_code == 2 and message in r.output and "Traceback" not in r.output, (args, r.output)

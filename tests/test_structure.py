@@ -99,6 +99,6 @@ def test_configs_are_checked_by_config_py_not_by_the_training_loop():
 
     for name in ("sweep.py", "transfer.py"):
         assert "resolve_task_settings" not in (PACKAGE / name).read_text(), name
-    with pytest.raises(UsageError, match="batch_size must be zero or more, got -1"):
+    with pytest.raises(UsageError, match="--batch-size must be at least 0, got -1"):
         TrainConfig(batch_size=-1).validate()
     assert TrainConfig(task="cartpole-balance").resolved().action_repeat == 8

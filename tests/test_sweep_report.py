@@ -107,9 +107,9 @@ def test_sweep_cli_refuses_bad_training_options_before_starting(tmp_path):
     from helpers import one_line_error
 
     base = ["sweep", "--tasks", "cartpole-swingup", "--methods", "cody", "--root", str(tmp_path / "s")]
-    one_line_error(CliRunner().invoke(app, base + ["--batch-size=-3"]), "batch_size must be zero or more")
+    one_line_error(CliRunner().invoke(app, base + ["--batch-size=-3"]), "--batch-size must be at least 0")
     one_line_error(CliRunner().invoke(app, base + ["--seeds", "3-1"]), "seeds '3-1'")
-    one_line_error(CliRunner().invoke(app, base + ["--encoder-update", "both"]), "encoder_update must be one of")
+    one_line_error(CliRunner().invoke(app, base + ["--encoder-update", "both"]), "--encoder-update must be one of")
     assert not (tmp_path / "s").exists()
 
 
@@ -305,7 +305,7 @@ def test_shipped_transfer_results_remake_their_table(tmp_path, folder, at, curve
 def test_report_errors_and_cli(tmp_path):
     runner = CliRunner()
     r = runner.invoke(app, ["report", str(tmp_path / "nothing")])
-    assert r.exit_code == 2 and "is not a folder" in r.output
+    assert r.exit_code == 2 and "root: no such file or folder" in r.output
     (tmp_path / "empty").mkdir()
     r = runner.invoke(app, ["report", str(tmp_path / "empty")])
     assert r.exit_code == 2 and "no run folders" in r.output

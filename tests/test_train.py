@@ -146,7 +146,7 @@ def test_non_finite_loss_stops_with_its_name_and_step(tmp_path, monkeypatch):
 
 
 def test_bad_config_values_are_usage_errors(tmp_path):
-    with pytest.raises(UsageError, match="steps must be zero or more, got -5"):
+    with pytest.raises(UsageError, match="--steps must be at least 0, got -5"):
         train(tiny_config(steps=-5), tmp_path / "a")
     with pytest.raises(UsageError, match="unknown method 'cdy'"):
         train(tiny_config("cdy"), tmp_path / "b")

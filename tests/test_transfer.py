@@ -134,7 +134,7 @@ def test_cli_training_options_reach_both_agents_and_are_recorded(smoke_run, tmp_
     assert json.loads((out / "seed1" / "transfer.json").read_text()) == info
     assert json.loads((out / "seed2" / "transfer.json").read_text())["transfer"]["seed"] == 2
     assert not (out / "config.json").exists()
-    one_line_error(runner.invoke(app, args[:7] + ["--aug-pad=-1"]), "aug_pad must be zero or more, got -1")
+    one_line_error(runner.invoke(app, args[:7] + ["--aug-pad=-1"]), "--aug-pad must be from 0 to 32, got -1")
     one_line_error(runner.invoke(app, args[:7] + ["--preset", "fast"]), "unknown preset 'fast'")
 
 

@@ -161,8 +161,8 @@ def test_encoder_without_policy_needs_random_and_random_writes_random_mp4(smoke_
     (["--size", "100"], ["size", "multiple of 16", "from 16 to 1024", "100"]),
     (["--size", "0"], ["size", "multiple of 16", "0"]),
     (["--size", "2048"], ["from 16 to 1024", "2048"]),
-    (["--fps", "0"], ["fps must be at least 1", "0"]),
-    (["--episodes", "0"], ["episodes must be at least 1", "0"]),
+    (["--fps", "0"], ["--fps must be from 1 to 240", "0"]),
+    (["--episodes", "0"], ["--episodes must be from 1 to 1000", "0"]),
     (["--out", "clip.avi"], ["clip.avi", ".mp4 or .gif"]),
     (["--policy", "greedy"], ["'greedy'", "own, random"]),
 ])
@@ -213,7 +213,7 @@ def test_which_evaluations_are_recorded():
 
 
 def test_video_every_below_minus_one_is_refused(tmp_path):
-    with pytest.raises(UsageError, match="video_every must be -1 .* got -2"):
+    with pytest.raises(UsageError, match="--video-every must be at least -1, got -2"):
         train(tiny_config(video_every=-2), tmp_path / "r")
 
 

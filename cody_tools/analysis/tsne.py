@@ -16,7 +16,7 @@ from ..runs import analysis_dir, encoder_file
 from .coloring import COLORINGS, check_coloring, color_label, color_values, state_help
 from .grid import grid_snap
 from .plots import grid_image, save_png, scatter_png
-from ..options import option
+from ..options import SEED, option
 from .rollouts import check_policy, collect
 
 
@@ -25,17 +25,18 @@ from .rollouts import check_policy, collect
 class TsneConfig:
     """Options of ``run_tsne`` (and `cody tsne`)."""
 
-    checkpoint: str = option(..., "encoder.pt, or the run folder holding it.", argument=True)
-    episodes: int = option(5, "Episodes to roll out (cached in the run folder).")
-    points: int = option(600, "Steps sampled evenly from the rollouts.")
-    grid: str = option("30x20", "Grid as ROWSxCOLS; needs at least --points cells.")
-    perplexity: float = option(30.0, "t-SNE perplexity.")
-    seed: int = option(0, "Seed of rollouts and t-SNE.")
+    checkpoint: str = option(..., "encoder.pt, or the run folder holding it.", argument=True, path="in")
+    episodes: int = option(5, "Episodes to roll out (cached in the run folder).", low=1, high=10_000)
+    points: int = option(600, "Steps sampled evenly from the rollouts.", low=2, high=100_000)
+    grid: str = option("30x20", "Grid as ROWSxCOLS; needs at least --points cells.", check=lambda t: parse_grid(t))
+    perplexity: float = option(30.0, "t-SNE perplexity.", above=0, high=10_000)
+    seed: int = option(0, "Seed of rollouts and t-SNE.", **SEED)
     color: str = option("reward", f"Scatter colouring: {', '.join(COLORINGS)}, or {state_help()}.",
-                        flag="color-by|color")
-    out: str | None = option(None, "Output folder (default: <run folder>/analysis).")
-    policy: str | None = option(None, "trained, random, or a policy.pt / run folder (default: trained when policy.pt exists).")
-    cell_px: int = option(48, "Thumbnail size of each grid cell in pixels.")
+                        flag="color-by|color", check=check_coloring)
+    out: str | None = option(None, "Output folder (default: <run folder>/analysis).", path="out")
+    policy: str | None = option(None, "trained, random, or a policy.pt / run folder (default: trained when policy.pt exists).",
+                                check=check_policy)
+    cell_px: int = option(48, "Thumbnail size of each grid cell in pixels.", low=4, high=512)
     show_progress: bool = option(True, "Show a progress bar while rolling out.", cli=False)
 
     def validate(self) -> tuple[int, int]:
