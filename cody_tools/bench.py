@@ -23,7 +23,7 @@ from .config import ENCODER_UPDATES, make_config
 from .device import device_name, resolve_device
 from .envs import get_task, make_env, task_names
 from .errors import UsageError
-from .options import option
+from .options import check_fields, option
 from .methods import METHODS, get_method
 from .replay import Batch, ReplayBuffer
 
@@ -57,6 +57,7 @@ class BenchConfig:
 
     def validate(self) -> None:
         """Raise UsageError on the first bad option."""
+        check_fields(self)  # each option's declared rule (options.py)
         for name in ("batch", "repeats", "env_steps"):
             if getattr(self, name) < 1:
                 raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")

@@ -16,7 +16,7 @@ from .encoders import load_policy, open_encoder
 from .envs import env_for_checkpoint, get_task, make_env, task_names
 from .errors import UsageError
 from .episodes import Act, reference_act, run_episode
-from .options import SEED, option
+from .options import SEED, check_fields, option
 from .progress import StepProgress
 from .runs import POLICY
 from .video import resolve_checkpoint
@@ -41,6 +41,7 @@ class EvaluateConfig:
 
     def validate(self) -> None:
         """Raise UsageError on the first bad option."""
+        check_fields(self)  # each option's declared rule (options.py)
         if self.episodes < 1:
             raise UsageError(f"episodes must be at least 1, got {self.episodes}")
         if self.policy not in POLICIES:

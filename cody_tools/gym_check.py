@@ -10,7 +10,7 @@ import warnings
 from dataclasses import dataclass, field
 
 from .errors import UsageError
-from .options import SEED, option
+from .options import SEED, check_fields, option
 
 ENV_OPTIONS = ("frame_stack", "image_size", "action_repeat", "camera_id", "episode_length")
 
@@ -35,6 +35,7 @@ class GymConfig:
 
     def validate(self) -> None:
         """Raise UsageError on the first bad option."""
+        check_fields(self)  # each option's declared rule (options.py)
         if self.steps < 0:
             raise UsageError(f"steps must be >= 0, got {self.steps}")
         if not 0 <= self.seed < 2**32:

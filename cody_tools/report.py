@@ -20,7 +20,7 @@ from . import runs as run_files
 from .config import PRESETS, legacy_fields, preset_of
 from .envs import TASKS
 from .methods import METHODS, trained_as
-from .options import option
+from .options import check_fields, option
 from .paper import PAPER_COMPUTE, paper_value
 from .palette import method_color
 
@@ -542,6 +542,7 @@ class ReportConfig:
 
     def validate(self) -> None:
         """Raise UsageError on the first bad option."""
+        check_fields(self)  # each option's declared rule (options.py)
         if not Path(self.root).is_dir():
             raise UsageError(f"{self.root} is not a folder")
         if not self.at or any(s < 1 for s in self.at):

@@ -21,7 +21,7 @@ from .errors import UsageError
 from .fileio import atomic_write_text
 from . import runs
 from .methods import METHODS
-from .options import SEED, option
+from .options import SEED, check_fields, option
 
 STATES = ("pending", "running", "done", "skipped", "failed")
 
@@ -49,6 +49,7 @@ class SweepConfig:
 
     def validate(self) -> None:
         """Raise UsageError on the first bad option."""
+        check_fields(self)  # each option's declared rule (options.py)
         if not self.tasks or not self.methods or not self.seeds:
             raise UsageError("a sweep needs at least one task, one method and one seed")
         # unknown task, method, preset, field or a bad value: an error before anything starts

@@ -7,7 +7,7 @@ from pathlib import Path
 
 from .config import PRESETS, make_config
 from .encoders import EncoderSource, open_encoder, require_renderable
-from .options import SEED, option
+from .options import SEED, check_fields, option
 from .envs import get_task, task_names
 from .methods import METHODS, trained_as
 from .errors import UsageError
@@ -60,6 +60,7 @@ class TransferConfig:
 
     def validate(self) -> None:
         """Raise UsageError on the first bad option (tasks, baseline, preset, training fields)."""
+        check_fields(self)  # each option's declared rule (options.py)
         get_task(self.src), get_task(self.dst)
         check_baseline(self.baseline)
         make_config(self.preset, task=self.dst, method="pixel-sac", steps=self.steps,

@@ -55,3 +55,13 @@ def assert_lockstep_updates(a, batch_a, b, batch_b, seeds, rtol: float, atol: fl
         assert ma.keys() == mb.keys()
         for k in ma:
             torch.testing.assert_close(mb[k], ma[k], rtol=rtol, atol=atol, msg=k)
+
+
+def save_edited(data: dict, path) -> None:
+    """``torch.save`` a checkpoint payload a test has edited, its digest recomputed as a writer would."""
+    import torch
+
+    from cody_tools.checkpoints import DIGEST_KEY, payload_digest
+
+    data = {k: v for k, v in data.items() if k != DIGEST_KEY}
+    torch.save({**data, DIGEST_KEY: payload_digest(data)}, path)

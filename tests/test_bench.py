@@ -63,4 +63,4 @@ def test_authors_passes_reference_makes_the_passes_it_claims(monkeypatch):
 def test_bench_rejects_unknown_method():
     result = CliRunner().invoke(app, ["bench", "--methods", "cody,crul"])
     assert result.exit_code == 2
-    assert "unknown method 'crul'" in result.output
+    assert "--methods must be one of" in result.output and "'crul'" in result.output

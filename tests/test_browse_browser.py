@@ -17,6 +17,8 @@ from typing import Callable
 import numpy as np
 import pytest
 
+from helpers import save_edited
+
 pytestmark = pytest.mark.browser
 
 CHROMIUM = Path("/usr/bin/chromium")
@@ -180,7 +182,7 @@ def perturbed_copy(run: Path, folder: Path) -> Path:
     gen = torch.Generator().manual_seed(0)
     data["encoder"] = {k: v + 0.1 * torch.randn(v.shape, generator=gen) if v.is_floating_point() else v
                        for k, v in data["encoder"].items()}
-    torch.save(data, folder / "encoder.pt")
+    save_edited(data, folder / "encoder.pt")
     return folder
 
 

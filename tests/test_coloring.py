@@ -83,7 +83,7 @@ def test_tsne_colours_by_a_state_variable(smoke_run, tmp_path):
     assert (tmp_path / "a" / "tsne_scatter.png").is_file()
     one_line_error(runner.invoke(app, args + ["--color-by", "right_hip angle", "--out", str(tmp_path / "b")]),
                    "cartpole-swingup has no colouring 'right_hip angle'", "pole angle")
-    one_line_error(runner.invoke(app, args + ["--color-by", "hue"]), "unknown colouring (--color-by) 'hue'")
+    one_line_error(runner.invoke(app, args + ["--color-by", "hue"]), "unknown colouring 'hue' (--color-by)")
 
 
 def test_a_domain_missing_from_the_table_is_read_from_its_model(monkeypatch):

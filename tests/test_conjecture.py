@@ -78,7 +78,7 @@ def test_report_writes_the_conjecture_for_frozen_sources(tmp_path):
     assert "| next-state error | low | 3 | -1.00 | 0.333 |" in md    # more held, better transfer: 3! = 6 orderings
     with pytest.raises(UsageError, match="none of its encoders"):
         make_report(root, [100_000], tmp_path / "o2", markov=_write(tmp_path / "m2.json", {"rows": [_row("x", 0, 0)]}))
-    with pytest.raises(UsageError, match="is not a file"):
+    with pytest.raises(UsageError, match="--markov: no such file or folder"):
         make_report(root, [100_000], tmp_path / "o3", markov=tmp_path / "missing.json")
 
 

@@ -323,7 +323,7 @@ def test_cody_gym_errors_exit_2_in_one_line(tmp_path):
     one_line_error(runner.invoke(app, ["gym", SWINGUP, "--encoder", str(SHIPPED), "--image-size", "64"]),
                    "(9, 84, 84)", "(9, 64, 64)")
     one_line_error(runner.invoke(app, ["gym", SWINGUP, "--encoder", str(tmp_path)]), "no such checkpoint file")
-    one_line_error(runner.invoke(app, ["gym", SWINGUP, "--frame-stack", "0"]), "frame_stack must be an integer >= 1")
+    one_line_error(runner.invoke(app, ["gym", SWINGUP, "--frame-stack", "0"]), "--frame-stack must be from 1 to 16, got 0")
     one_line_error(runner.invoke(app, ["gym", "--encoder", str(SHIPPED)]), "--encoder needs an env id")
 
 

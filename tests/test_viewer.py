@@ -13,6 +13,7 @@ from typer.testing import CliRunner
 
 from cody_cli.main import app as cli_app
 from helpers import one_line_error as cli_one_line_error
+from helpers import save_edited
 from cody_tools.analysis.rollouts import Rollouts, cache_path, collect, encode_rollouts
 from cody_tools.checkpoints import load_encoder
 from cody_tools.errors import UsageError
@@ -435,7 +436,7 @@ def test_build_state_shares_rollouts_across_checkpoints(smoke_run, tmp_path):
     data = torch.load(smoke_run / "encoder.pt", weights_only=True)
     data["encoder"] = {k: v + 0.05 * torch.randn_like(v) if v.is_floating_point() else v
                        for k, v in data["encoder"].items()}
-    torch.save(data, other / "encoder.pt")
+    save_edited(data, other / "encoder.pt")
     cfg = BrowseConfig([str(smoke_run), str(other / "encoder.pt")], episodes=2, seed=4, projection="pca",
                        show_progress=False)   # two checkpoints: random actions by default, side by side
     warnings = []
@@ -476,7 +477,7 @@ def test_cli_refuses_state_sac_mixed_tasks_and_bad_options(smoke_run, state_run,
     walker.mkdir()
     data = torch.load(smoke_run / "encoder.pt", weights_only=True)
     data["task"] = "walker-walk"
-    torch.save(data, walker / "encoder.pt")
+    save_edited(data, walker / "encoder.pt")
     one_line_error(runner.invoke(cli_app, ["browse", str(smoke_run), str(walker)]),
                    "one task", "cartpole-swingup", "walker-walk")
     one_line_error(runner.invoke(cli_app, ["browse", str(smoke_run), "--projection", "umap"]), "umap", "pca")
@@ -510,7 +511,7 @@ def test_cli_compare_takes_exactly_two_checkpoints_of_one_task(smoke_run, tmp_pa
     walker.mkdir()
     data = torch.load(smoke_run / "encoder.pt", weights_only=True)
     data["task"] = "walker-walk"
-    torch.save(data, walker / "encoder.pt")
+    save_edited(data, walker / "encoder.pt")
     for flags in ([], ["--compare"], ["--no-compare"]):
         cli_one_line_error(runner.invoke(cli_app, ["browse", str(smoke_run), str(walker), *flags]),
                            "one task", "cartpole-swingup", "walker-walk")

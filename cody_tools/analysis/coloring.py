@@ -94,8 +94,8 @@ def check_coloring(coloring: str, task: str | None = None) -> None:
     if task not in TASKS:
         if any(_state_variable(coloring, d) for d in DOMAIN_JOINTS):
             return
-        raise UsageError(f"unknown colouring (--color-by) '{coloring}'; choose one of: {', '.join(COLORINGS)}, "
-                         "qpos[i], qvel[i], or a state variable by name (--help lists each domain's)")
+        raise UsageError(f"unknown colouring '{coloring}' (--color-by); choose one of: {', '.join(COLORINGS)}, "
+                         f"or {state_help()}")
     domain = get_task(task).domain
     if _state_variable(coloring, domain) is None:
         n = len(domain_joints(domain))

@@ -14,7 +14,7 @@ from ..encoders import EncoderSource, open_encoder
 from ..envs import get_task
 from ..errors import UsageError
 from ..fileio import atomic_write_text
-from ..options import SEED, option
+from ..options import SEED, check_fields, option
 from ..palette import REFERENCE_COLOR, method_color
 from ..runs import analysis_dir, encoder_file
 from .coloring import domain_joints
@@ -87,6 +87,7 @@ class MarkovConfig:
 
     def validate(self) -> None:
         """Raise UsageError on the first bad option."""
+        check_fields(self)  # each option's declared rule (options.py)
         if not self.checkpoints:
             raise UsageError("give at least one checkpoint")
         if self.model not in MODELS:

@@ -16,7 +16,7 @@ from ..runs import analysis_dir, encoder_file
 from .coloring import COLORINGS, check_coloring, color_label, color_values, state_help
 from .grid import grid_snap
 from .plots import grid_image, save_png, scatter_png
-from ..options import SEED, option
+from ..options import SEED, check_fields, option
 from .rollouts import check_policy, collect
 
 
@@ -41,6 +41,7 @@ class TsneConfig:
 
     def validate(self) -> tuple[int, int]:
         """Raise UsageError on the first bad option; return the grid's (rows, cols)."""
+        check_fields(self)  # each option's declared rule (options.py)
         rows, cols = parse_grid(self.grid)
         check_coloring(self.color)
         for name, low in (("episodes", 1), ("points", 2), ("cell_px", 4)):

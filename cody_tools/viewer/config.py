@@ -6,7 +6,7 @@ from dataclasses import dataclass
 
 from ..analysis.rollouts import check_policy, check_workers, default_workers
 from ..errors import UsageError
-from ..options import option
+from ..options import check_fields, option
 from ..analysis.coloring import COLORINGS, check_coloring, state_help
 from .projection import PROJECTIONS
 
@@ -37,6 +37,7 @@ class BrowseConfig:
 
     def validate(self) -> None:
         """Raise UsageError on the first bad option."""
+        check_fields(self)  # each option's declared rule (options.py)
         if not self.checkpoints:
             raise UsageError("give at least one checkpoint (encoder.pt or its run folder)")
         if self.compare and len(self.checkpoints) != 2:
