@@ -65,3 +65,15 @@ def save_edited(data: dict, path) -> None:
 
     data = {k: v for k, v in data.items() if k != DIGEST_KEY}
     torch.save({**data, DIGEST_KEY: payload_digest(data)}, path)
+
+
+def wait_until(cond, timeout: float, every: float = 0.1) -> bool:
+    """Poll ``cond`` every ``every`` seconds until it is true or ``timeout`` seconds have passed."""
+    import time
+
+    end = time.time() + timeout
+    while time.time() < end:
+        if cond():
+            return True
+        time.sleep(every)
+    return bool(cond())

@@ -17,7 +17,7 @@ from typing import Callable
 import numpy as np
 import pytest
 
-from helpers import save_edited
+from helpers import save_edited, wait_until
 
 pytestmark = pytest.mark.browser
 
@@ -31,15 +31,6 @@ DOCS_COMPARE_SHOT = DOCS_SHOT.with_name("browse_compare.png")
 # a frame picture shown in the panel: an <img> from a blob, as large as the enlarged 84x84 frame
 FRAME_IMG_JS = ("() => Array.from(document.querySelectorAll('img')).some(i => i.src.startsWith('blob:')"
                 " && i.naturalWidth === 252 && i.offsetParent !== null)")
-
-
-def wait_until(cond: Callable[[], object], timeout: float, every: float = 0.1) -> bool:
-    end = time.time() + timeout
-    while time.time() < end:
-        if cond():
-            return True
-        time.sleep(every)
-    return bool(cond())
 
 
 def shot(page) -> np.ndarray:

@@ -21,6 +21,8 @@ from typing import Callable
 import numpy as np
 import pytest
 
+from helpers import wait_until
+
 from cody_tools.analysis.rollouts import Rollouts
 from cody_tools.viewer import CheckpointView, ViewerState, project
 
@@ -28,15 +30,6 @@ PAGES = 8
 ROUNDS = 3                 # measured rounds after warm-up: each page clicks once and switches colouring
 GROWTH_BOUND_MB = 0.25     # resident memory the server may gain per interaction after warm-up
 REPO = Path(__file__).resolve().parent.parent
-
-
-def wait_until(cond: Callable[[], object], timeout: float, every: float = 0.05) -> bool:
-    end = time.time() + timeout
-    while time.time() < end:
-        if cond():
-            return True
-        time.sleep(every)
-    return bool(cond())
 
 
 def small_state() -> ViewerState:
