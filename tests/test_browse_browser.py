@@ -12,7 +12,6 @@ import io
 import os
 import time
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import pytest

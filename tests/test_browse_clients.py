@@ -16,7 +16,6 @@ import threading
 import time
 import weakref
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import pytest
