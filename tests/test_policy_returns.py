@@ -58,7 +58,7 @@ def test_cli_json_and_errors(tmp_path):
     one_line_error(runner.invoke(app, ["evaluate", "--task", "cartpole-balance"]), "--policy own needs a checkpoint")
     one_line_error(runner.invoke(app, ["evaluate", "--task", "walker-wlk", "--policy", "random"]), "walker-wlk")
     one_line_error(runner.invoke(app, ["evaluate", "--task", "walker-walk", "--policy", "still"]),
-                   "unknown policy 'still'", "own, random, zero")
+                   "--policy must be one of own, random, zero, got 'still'", "own, random, zero")
     one_line_error(runner.invoke(app, ["evaluate", str(tmp_path / "nope")]), "no such file")
     (tmp_path / "run").mkdir()
     one_line_error(runner.invoke(app, ["evaluate", str(tmp_path / "run")]), "not a run folder")
