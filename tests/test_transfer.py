@@ -109,7 +109,7 @@ def test_bad_pairs_are_one_line_errors(smoke_run, state_run, tmp_path):
     one_line_error(runner.invoke(app, ["transfer", "--src", "cartpole-swingup", "--dst", "cartpole-balance",
                                        "--ckpt", str(state_run / "encoder.pt")]), "state-sac", "no pixel encoder")
     one_line_error(runner.invoke(app, ["transfer", "--src", "cartpole-swingup", "--dst", "cartpole-balance",
-                                       "--ckpt", ck, "--baseline", "sac"]), "unknown baseline 'sac'", "pixel-sac, rad, none")
+                                       "--ckpt", ck, "--baseline", "sac"]), "--baseline must be one of pixel-sac, rad, none, got 'sac'", "pixel-sac, rad, none")
 
 
 def test_cli_training_options_reach_both_agents_and_are_recorded(smoke_run, tmp_path):
@@ -135,7 +135,7 @@ def test_cli_training_options_reach_both_agents_and_are_recorded(smoke_run, tmp_
     assert json.loads((out / "seed2" / "transfer.json").read_text())["transfer"]["seed"] == 2
     assert not (out / "config.json").exists()
     one_line_error(runner.invoke(app, args[:7] + ["--aug-pad=-1"]), "--aug-pad must be from 0 to 32, got -1")
-    one_line_error(runner.invoke(app, args[:7] + ["--preset", "fast"]), "unknown preset 'fast'")
+    one_line_error(runner.invoke(app, args[:7] + ["--preset", "fast"]), "--preset must be one of paper, smoke, cpu, got 'fast'")
 
 
 def test_missing_default_checkpoint_prints_train_command(tmp_path, monkeypatch):
