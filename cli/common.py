@@ -11,7 +11,7 @@ import typer
 
 from cody_tools.errors import CheckpointError, NonFiniteLossError, UsageError, WriteFailedError
 from cody_tools.config import TrainConfig
-from cody_tools.options import check_fields, check_given, field_default, flag_name
+from cody_tools.options import field_default, flag_name
 
 USAGE_ERRORS = (UsageError, CheckpointError)  # UnknownTaskError is a UsageError
 
@@ -116,9 +116,7 @@ def config_command(config_cls: type, train_options: tuple[str, ...] | None = Non
             if train_fields:
                 values["overrides"] = {k: _from_text(f, given[k]) for f in train_fields
                                        if (k := f.name) in given and given[k] is not None}
-                check_given(TrainConfig, values["overrides"])
-            cfg = config_cls(**values)
-            check_fields(cfg, [f.name for f in fields])  # each option's declared range (options.py)
+            cfg = config_cls(**values)  # its validate checks each field's declared rule (options.py)
             if hasattr(cfg, "validate"):
                 cfg.validate()
             return body(cfg, **passed)
