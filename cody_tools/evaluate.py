@@ -8,7 +8,6 @@ state environment: the physics and the rewards are the same, and no frame is ren
 from __future__ import annotations
 
 from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -42,18 +41,12 @@ class EvaluateConfig:
     def validate(self) -> None:
         """Raise UsageError on the first bad option."""
         check_fields(self)  # each option's declared rule (options.py)
-        if self.episodes < 1:
-            raise UsageError(f"episodes must be at least 1, got {self.episodes}")
-        if self.policy not in POLICIES:
-            raise UsageError(f"unknown policy '{self.policy}'; choose one of: {', '.join(POLICIES)}")
         if self.checkpoint is None:
             if self.task is None:
                 raise UsageError("give a checkpoint, or --task with --policy random or zero")
             if self.policy == "own":
                 raise UsageError("--policy own needs a checkpoint; without one choose --policy random or zero")
             get_task(self.task)
-        elif not Path(self.checkpoint).exists():
-            raise UsageError(f"{self.checkpoint}: no such file or folder")
 
 
 @dataclass

@@ -273,9 +273,17 @@ def _cell(group: list[Run], step: int) -> Cell:
             last3.append(last_mean(r.evals, step))
     mean = float(np.mean(vals)) if vals else None
     se = float(np.std(vals, ddof=1) / math.sqrt(len(vals))) if len(vals) > 1 else None  # one seed: no error
-    source = "; ".join(sorted({r.source for r in group}))
     return Cell(mean, se, len(vals), len(group), missing, vals, iqm(vals) if vals else None,
-                float(np.mean(last3)) if last3 else None, source)
+                float(np.mean(last3)) if last3 else None, pooled_source([r.source for r in group]))
+
+
+def pooled_source(sources: list[str]) -> str:
+    """One arm's source column: its seeds' source texts, each once; texts that differ only in
+    the "†" (one seed's recorded folder exists on this machine, another's is read by name) are one."""
+    plain = sorted({s.removesuffix(" †") for s in sources})
+    if len(plain) == 1:
+        return plain[0] + (" †" if any(s.endswith(" †") for s in sources) else "")
+    return "; ".join(sorted(set(sources)))
 
 
 def table(runs: list[Run], steps: list[int]) -> dict[tuple[str, str], dict[int, Cell]]:
@@ -545,8 +553,8 @@ class ReportConfig:
         check_fields(self)  # each option's declared rule (options.py)
         if not Path(self.root).is_dir():
             raise UsageError(f"{self.root} is not a folder")
-        if not self.at or any(s < 1 for s in self.at):
-            raise UsageError(f"--at steps must be positive, got {self.at}")
+        if not self.at:
+            raise UsageError("--at needs at least one env step, e.g. --at 100000")
         if self.markov is not None and not Path(self.markov).is_file():
             raise UsageError(f"--markov {self.markov} is not a file (give the markov.json that cody markov wrote)")
 

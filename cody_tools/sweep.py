@@ -56,13 +56,6 @@ class SweepConfig:
         for t in self.tasks:
             for m in self.methods:
                 make_config(self.preset, task=t, method=m, steps=self.steps, **self.overrides).validate()
-        if self.cpus_per_run <= 0 or self.gpus_per_run < 0:
-            raise UsageError(f"--cpus-per-run must be > 0 and --gpus-per-run >= 0, got {self.cpus_per_run}, "
-                             f"{self.gpus_per_run}")
-        if self.max_concurrent is not None and self.max_concurrent < 1:
-            raise UsageError(f"--max-concurrent must be at least 1, got {self.max_concurrent}")
-        if self.node_retries < 0:
-            raise UsageError(f"--node-retries must be at least 0, got {self.node_retries}")
 
 
 @dataclass

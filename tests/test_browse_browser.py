@@ -87,6 +87,17 @@ def open_page(chromium, app):
     return page, left
 
 
+def text_shown(page, text: str) -> bool:
+    """Whether an element with ``text`` is on the page and visible (one check, no waiting).
+
+    After a click on the canvas, Playwright's ``locator.wait_for`` sometimes never notices text
+    that is already shown (seen in the compare test: the line was visible at the time-out), so
+    the waits below poll with this instead.
+    """
+    found = page.get_by_text(text)
+    return found.count() > 0 and found.first.is_visible()
+
+
 def write_docs_shot(page, path: Path, height: int | None = None) -> None:
     """With CODY_WRITE_DOCS=1, save the page as a picture for the docs (``height``: a taller page)."""
     if os.environ.get("CODY_WRITE_DOCS") != "1":
@@ -176,8 +187,6 @@ def perturbed_copy(run: Path, folder: Path) -> Path:
     return folder
 
 
-@pytest.mark.xfail(reason="open defect since the per-page sessions (#29): the click selects the step in both "
-                          "clouds, but the page never shows the 'k of n shared' line within 10 s", strict=False)
 def test_compare_click_on_one_cloud_selects_the_step_in_both(smoke_run, chromium, tmp_path):
     from cody_tools.viewer import BrowseConfig, browse
 
@@ -218,10 +227,11 @@ def test_compare_click_on_one_cloud_selects_the_step_in_both(smoke_run, chromium
             assert all(len(v) == state.k for v in state.neighbour_sets.values())
             assert all(slot.marker.visible for slot in ui.slots) and ui.link.visible
             shared = f"{state.shared_count()} of {state.neighbour_count} shared"
-        page.get_by_text(shared).wait_for(timeout=10_000)
+        assert wait_until(lambda: text_shown(page, shared), 10), f"the page does not show {shared!r}"
         page.wait_for_function(FRAME_IMG_JS, timeout=15_000)
         for view in state.views:
-            page.get_by_text(f"{view.name} · {state.k} nearest").wait_for(timeout=10_000)
+            label = f"{view.name} · {state.k} nearest"
+            assert wait_until(lambda: text_shown(page, label), 10), f"the page does not show {label!r}"
         time.sleep(1.0)  # let the markers, link and trajectories render
         close_notifications(page)
         write_docs_shot(page, DOCS_COMPARE_SHOT, height=1250)  # room for both neighbour strips

@@ -397,19 +397,31 @@ def test_report_rows_have_iqm_last_three_source_and_pairs(tmp_path):
 
 
 def test_shipped_transfer_sources():
-    from cody_tools.report import find_runs
+    from cody_tools.report import find_runs, pooled_source
 
     docs = Path(__file__).resolve().parents[1] / "docs" / "results"
     ckpt = Path(__file__).resolve().parents[1] / "checkpoints"
     steps = {n: json.loads((ckpt / n / "config.json").read_text())["steps"] // 1000
              for n in ("cartpole-balance-cody", "walker-walk-cody")}
-    sources = {(r.task, r.method): r.source for r in find_runs(docs / "transfer-cartpole") + find_runs(docs / "transfer-walker")}
-    # cartpole's runs recorded another clone's absolute path: the budget comes from the shipped folder of that name
-    assert sources[("cartpole-swingup", "transfer[frozen cody from cartpole-balance]")] == \
+    sources: dict[tuple[str, str], list[str]] = {}
+    for r in find_runs(docs / "transfer-cartpole") + find_runs(docs / "transfer-walker"):
+        sources.setdefault((r.task, r.method), []).append(r.source)
+    # cartpole's runs recorded other clones' absolute paths (that may or may not exist on this
+    # machine): the budget comes from the shipped folder of that name, and the arm says so once
+    assert pooled_source(sources[("cartpole-swingup", "transfer[frozen cody from cartpole-balance]")]) == \
         f"{steps['cartpole-balance-cody']}K env steps of cartpole-balance (cody), frozen †"
-    assert sources[("walker-run", "transfer[frozen cody from walker-walk]")] == \
+    assert pooled_source(sources[("walker-run", "transfer[frozen cody from walker-walk]")]) == \
         f"{steps['walker-walk-cody']}K env steps of walker-walk (cody), frozen"
-    assert sources[("cartpole-swingup", "pixel-sac")] == "none"
+    assert set(sources[("cartpole-swingup", "pixel-sac")]) == {"none"}
+
+
+def test_pooled_source_counts_a_dagger_difference_once():
+    from cody_tools.report import pooled_source
+
+    assert pooled_source(["100K env steps of a (cody), frozen", "100K env steps of a (cody), frozen †"]) == \
+        "100K env steps of a (cody), frozen †"
+    assert pooled_source(["none", "none"]) == "none"
+    assert pooled_source(["none", "50K env steps of a (rad), frozen"]) == "50K env steps of a (rad), frozen; none"
 
 
 def test_curves_draw_seeds_below_five_and_bands_from_five(tmp_path):

@@ -22,7 +22,7 @@ from .markov import ACTIONS_ONLY, HISTORIES, ORACLE, MarkovData, Measures, episo
 from .plots import new_figure, save_figure
 from .regress import MODELS
 from .resample import MIN_INTERVAL_EPISODES, Interval
-from .rollouts import (Rollouts, check_policy, check_workers, collect_shared, default_workers, describe_policy,
+from .rollouts import (Rollouts, check_policy, collect_shared, default_workers, describe_policy,
                        encode_rollouts, require_pixels)
 
 REFERENCES = (ORACLE, ACTIONS_ONLY)
@@ -90,18 +90,8 @@ class MarkovConfig:
         check_fields(self)  # each option's declared rule (options.py)
         if not self.checkpoints:
             raise UsageError("give at least one checkpoint")
-        if self.model not in MODELS:
-            raise UsageError(f"unknown model '{self.model}'; choose one of: {', '.join(MODELS)}")
-        if not self.history or min(self.history) < 1:
-            raise UsageError(f"--history {','.join(map(str, self.history))}: every history must be at least 1")
-        if self.episodes < 3:
-            raise UsageError(f"episodes must be at least 3 (2 to fit on, 1 held out), got {self.episodes}")
-        if self.splits < 1:
-            raise UsageError(f"--splits {self.splits}: need at least 1 episode split")
-        if self.pairs not in PAIRS:
-            raise UsageError(f"--pairs {self.pairs}: choose one of: {', '.join(PAIRS)}")
-        check_workers(self.workers)
-        check_policy(self.policy)
+        if not self.history:
+            raise UsageError("--history needs at least one number of past steps, e.g. --history 1,2,4")
 
 
 @dataclass

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..analysis.rollouts import check_policy, check_workers, default_workers
+from ..analysis.rollouts import check_policy, default_workers
 from ..errors import UsageError
 from ..options import check_fields, option
 from ..analysis.coloring import COLORINGS, check_coloring, state_help
@@ -43,17 +43,6 @@ class BrowseConfig:
         if self.compare and len(self.checkpoints) != 2:
             raise UsageError(f"compare mode takes exactly two checkpoints, got {len(self.checkpoints)}; "
                              "drop --compare")
-        if not 0 <= self.port <= 65535:
-            raise UsageError(f"port must be in 0..65535, got {self.port}")
-        if self.episodes < 1:
-            raise UsageError(f"episodes must be at least 1, got {self.episodes}")
-        check_policy(self.policy)
-        check_workers(self.workers)
-        if self.projection not in PROJECTIONS:
-            raise UsageError(f"unknown projection '{self.projection}'; choose one of: {', '.join(PROJECTIONS)}")
-        if self.neighbours < 1:
-            raise UsageError(f"neighbours must be at least 1, got {self.neighbours}")
-        check_coloring(self.coloring)
 
     @property
     def comparing(self) -> bool:
