@@ -18,10 +18,10 @@ import pytest
 import torch
 
 from cody_tools import CheckpointError, load_encoder, load_policy, train
-from cody_tools.checkpoints import (DIGEST_KEY, FORMAT_VERSION, _sealed, load_snapshot, payload_digest,
+from cody_tools.checkpoints import (DIGEST_KEY, FORMAT_VERSION, load_snapshot, payload_digest,
                                     read_checkpoint)
 from cody_tools.encoders import describe_cody_file
-from helpers import tiny_config
+from helpers import save_edited, tiny_config
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 LOADERS = {"encoder.pt": load_encoder, "policy.pt": load_policy, "snapshot.pt": load_snapshot}
@@ -138,7 +138,7 @@ def test_a_valid_archive_with_a_tensor_of_another_shape_is_refused(smoke_run, tm
     path = copy_of(smoke_run, name, tmp_path)
     torch.save(data, path)
     refused(path, "does not match the digest recorded")  # rewritten by hand: its digest is stale
-    torch.save(_sealed({k: v for k, v in data.items() if k != DIGEST_KEY}), path)  # a writer's bug: digest fits
+    save_edited(data, path)  # a writer's bug: digest fits
     refused(path, f"tensor 'encoder.{key}' is {tuple(data['encoder'][key].shape)}", f"needs {tuple(good.shape)}")
 
 
@@ -151,7 +151,7 @@ def test_a_snapshot_with_a_tensor_of_another_shape_is_refused_on_resume(tmp_path
     critic = data["agent"]["modules"]["critic"]
     key = next(k for k, v in critic.items() if v.ndim == 2)
     critic[key] = critic[key][:, :-1].clone()
-    torch.save(_sealed({k: v for k, v in data.items() if k != DIGEST_KEY}), run / "snapshot.pt")
+    save_edited(data, run / "snapshot.pt")
     before = hashlib.sha256((run / "snapshot.pt").read_bytes()).hexdigest()
     with pytest.raises(CheckpointError) as err:
         train(replace(cfg, steps=160), run, resume=True)
@@ -165,7 +165,7 @@ def test_a_file_of_a_newer_format_version_is_refused(smoke_run, tmp_path, name):
     data = raw(smoke_run / name)
     data["format_version"] = FORMAT_VERSION + 1
     path = copy_of(smoke_run, name, tmp_path)
-    torch.save(_sealed({k: v for k, v in data.items() if k != DIGEST_KEY}), path)
+    save_edited(data, path)
     refused(path, f"format version {FORMAT_VERSION + 1} is newer", "upgrade cody_tools")
 
 
