@@ -179,15 +179,17 @@ def test_killed_cli_run_resumes(tmp_path):
             "--replay-capacity", "1000", "--no-progress", "--hidden-dim", "32", "--num-filters", "8",
             "--transition-hidden-dim", "32", "--run-dir", str(run)]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    deadline = time.time() + 120
+    deadline = time.time() + 600  # a generous bound: a loaded 2-core machine is slow, not wrong
     try:
-        while time.time() < deadline:
+        while True:
             snap = run / "snapshot.pt"
             if snap.exists() and (run / "train.csv").exists() and \
                     any(int(r["step"]) > 160 for r in read_rows(run / "train.csv")):
                 break
             if proc.poll() is not None:
                 pytest.fail("the run ended before it could be killed")
+            if time.time() > deadline:
+                pytest.fail("no snapshot past env step 160 within 600 s")
             time.sleep(0.05)
         os.kill(proc.pid, signal.SIGKILL)
     finally:
