@@ -56,8 +56,11 @@ demo: $(VENV)/.installed
 chromium:
 	@test -x /usr/bin/chromium || (apt-get update && apt-get install -y chromium)
 
+# the suite in TEST_WORKERS processes (pytest-xdist), each test file in one of them: its
+# fixtures are built once, and the two cores of the CI machine are both busy
+TEST_WORKERS ?= 2
 test: $(VENV)/.installed-test chromium
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
 
 clean:
 	rm -rf $(VENV) build *.egg-info

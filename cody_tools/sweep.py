@@ -300,7 +300,7 @@ def run_sweep(cfg: SweepConfig, on_update: Callable[[list[RunSpec]], None] | Non
             if cfg.address:
                 ray.init(address=cfg.address, include_dashboard=False, log_to_driver=False)
             else:
-                ray.init(include_dashboard=False, log_to_driver=False)
+                ray.init(address="local", include_dashboard=False, log_to_driver=False)  # never a running cluster
         check_shared_root(ray, root)
         remote = ray.remote(num_cpus=cfg.cpus_per_run, num_gpus=cfg.gpus_per_run, max_retries=0)(task_fn)
         limit = cfg.max_concurrent or len(todo)

@@ -77,3 +77,17 @@ def wait_until(cond, timeout: float, every: float = 0.1) -> bool:
             return True
         time.sleep(every)
     return bool(cond())
+
+
+def shipped_copy(name: str, folder) -> "Path":
+    """A copy of the shipped checkpoint ``checkpoints/<name>`` (encoder, policy, config) in
+    ``folder``/<name>: what a test writes beside it (rollout caches) stays out of the repository."""
+    import shutil
+    from pathlib import Path
+
+    src = Path(__file__).resolve().parent.parent / "checkpoints" / name
+    run = Path(folder) / name
+    run.mkdir(parents=True)
+    for file in ("encoder.pt", "policy.pt", "config.json"):
+        shutil.copy(src / file, run / file)
+    return run

@@ -154,8 +154,11 @@ def test_inspect_describes_both_kinds(exported):
 
 @pytest.mark.slow
 def test_markov_compares_an_external_encoder_with_the_shipped_cody(exported, tmp_path):
+    from helpers import shipped_copy
+
+    cody = shipped_copy("cartpole-balance-cody", tmp_path)  # the rollout cache stays out of checkpoints/
     out = tmp_path / "markov"
-    result = runner.invoke(app, ["markov", str(exported), str(SHIPPED_CODY), "--episodes", "3", "--out", str(out)])
+    result = runner.invoke(app, ["markov", str(exported), str(cody), "--episodes", "3", "--out", str(out)])
     assert result.exit_code == 0, result.output
     assert "random actions" in result.output  # no policy drives the comparison
     assert "| drq | cartpole-balance | external:drq-style |" in result.output  # named by its file
@@ -171,7 +174,7 @@ def test_markov_compares_an_external_encoder_with_the_shipped_cody(exported, tmp
     from cody_tools.viewer import BrowseConfig
     from cody_tools.viewer.loading import build_state
 
-    st = build_state(BrowseConfig([str(exported), str(SHIPPED_CODY)], episodes=1, projection="pca",
+    st = build_state(BrowseConfig([str(exported), str(cody)], episodes=1, projection="pca",
                                   show_progress=False))
     assert [v.latents.shape[1] for v in st.views] == [24, 50] and st.views[0].name == "drq-style (external)"
     assert st.rollouts.frames.shape[2:] == (84, 84)

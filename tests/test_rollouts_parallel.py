@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import shutil
 from dataclasses import fields
 from pathlib import Path
 
@@ -18,7 +17,7 @@ from cody_tools.analysis.rollouts import (Rollouts, cache_path, collect, default
 from cody_tools.errors import UsageError
 from cody_tools.encoders import open_encoder
 from cody_tools.viewer import BrowseConfig
-from helpers import one_line_error
+from helpers import one_line_error, shipped_copy
 
 SHIPPED = Path(__file__).resolve().parent.parent / "checkpoints" / "cartpole-balance-cody"
 SEED = 7
@@ -39,11 +38,7 @@ def first_episodes(ro: Rollouts, n: int) -> Rollouts:
 @pytest.fixture(scope="module")
 def run(tmp_path_factory) -> Path:
     """A copy of the shipped checkpoint: the cache the tests write stays out of checkpoints/."""
-    run = tmp_path_factory.mktemp("rollouts") / "cartpole-balance-cody"
-    run.mkdir()
-    for name in ("encoder.pt", "policy.pt", "config.json"):
-        shutil.copy(SHIPPED / name, run / name)
-    return run
+    return shipped_copy("cartpole-balance-cody", tmp_path_factory.mktemp("rollouts"))
 
 
 @pytest.fixture(scope="module")

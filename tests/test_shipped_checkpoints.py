@@ -87,23 +87,28 @@ def test_shipped_policy_encoder_matches_encoder_file(name):
 @pytest.mark.slow
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_policy_acts_as_logged_and_beats_random_actions(name):
-    """A few deterministic episodes: repeatable, near the return the run's last evaluation
-    logged, and well above uniform random actions on the same environment."""
+    """A deterministic episode near the return the run's last evaluation logged and well above
+    uniform random actions on the same environment; a short deterministic episode repeats exactly.
+
+    One full episode per arm (walker's take most of a minute each on a busy 2-core machine):
+    the policy and the env seed are fixed, so the return is a fixed number, not a sample.
+    """
     folder = ROOT / name
     pol = load_policy(folder / "policy.pt")
     final = float(_eval_rows(folder)[-1]["return_mean"])
     c = pol.meta["config"]
 
-    def episode(seed: int) -> float:
+    def episode(seed: int, length: int) -> float:
         env = make_env(pol.meta["task"], seed=seed, frame_stack=c["frame_stack"], image_size=c["image_size"],
-                       action_repeat=c["action_repeat"], episode_length=c["episode_length"])
+                       action_repeat=c["action_repeat"], episode_length=length)
         return run_episode(env, pol.act)
 
-    returns = [episode(seed) for seed in (11, 12)]
-    assert episode(11) == pytest.approx(returns[0], abs=1e-6), "a deterministic episode is not repeatable"
-    rand = policy_returns(EvaluateConfig(str(folder), policy="random", episodes=2, seed=11, show_progress=False))
-    assert np.mean(returns) > 2 * rand.mean, f"returns {returns} against random actions' {rand.returns}"
-    assert np.mean(returns) > 0.8 * final, f"returns {returns} fall far below the logged {final:.0f}"
+    short = c["episode_length"] // 10
+    assert episode(12, short) == pytest.approx(episode(12, short), abs=1e-6), "a deterministic episode is not repeatable"
+    ret = episode(11, c["episode_length"])
+    rand = policy_returns(EvaluateConfig(str(folder), policy="random", episodes=1, seed=11, show_progress=False))
+    assert ret > 2 * rand.mean, f"return {ret:.1f} against random actions' {rand.returns}"
+    assert ret > 0.8 * final, f"return {ret:.1f} falls far below the logged {final:.0f}"
 
 
 def test_every_shipped_folder_is_checked_here():
