@@ -153,8 +153,6 @@ class BrowseProcess:
             self.proc.wait()
 
 
-@pytest.mark.skip(reason="never seen to finish on the loaded 2-core machine (one try stuck 13 min, the "
-                         "page driver changed since); run it alone on a quiet machine: see docs/reliability.md")
 @pytest.mark.slow
 @pytest.mark.browser
 def test_eight_pages_keep_their_own_selections_and_the_server_memory_stays_bounded(smoke_run, chromium):
