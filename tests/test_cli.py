@@ -25,7 +25,7 @@ def tiny_args(run_dir: Path, *extra: str) -> list[str]:
     args = ["train", "--task", "cartpole-swingup", "--method", "pixel-sac", "--steps", "80",
             "--episode-length", "80", "--init-steps", "40", "--eval-every", "80", "--eval-episodes", "1",
             "--batch-size", "8", "--replay-capacity", "500", "--no-progress", "--no-tensorboard",
-            "--run-dir", str(run_dir)]
+            "--video-every", "0", "--run-dir", str(run_dir)]
     for key, value in TINY_NETS.items():
         args += ["--" + key.replace("_", "-"), str(value)]
     return args + list(extra)

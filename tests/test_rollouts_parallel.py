@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import shutil
 from dataclasses import fields
 from pathlib import Path
 
@@ -17,11 +18,11 @@ from cody_tools.analysis.rollouts import (Rollouts, cache_path, collect, default
 from cody_tools.errors import UsageError
 from cody_tools.encoders import open_encoder
 from cody_tools.viewer import BrowseConfig
-from helpers import one_line_error, shipped_copy
+from helpers import one_line_error
 
 SHIPPED = Path(__file__).resolve().parent.parent / "checkpoints" / "cartpole-balance-cody"
 SEED = 7
-STEPS = 125  # agent steps of a cartpole-balance episode: 1000 env steps at action repeat 8
+STEPS = 10  # agent steps of the smoke run's episodes: 80 env steps at cartpole's action repeat 8
 
 
 def assert_same(a: Rollouts, b: Rollouts) -> None:
@@ -36,9 +37,12 @@ def first_episodes(ro: Rollouts, n: int) -> Rollouts:
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory) -> Path:
-    """A copy of the shipped checkpoint: the cache the tests write stays out of checkpoints/."""
-    return shipped_copy("cartpole-balance-cody", tmp_path_factory.mktemp("rollouts"))
+def run(smoke_run, tmp_path_factory) -> Path:
+    """A copy of the tiny trained run (short episodes: the tests compare every step of a few), so
+    the cache the tests write stays out of the folder other tests share."""
+    copy = tmp_path_factory.mktemp("rollouts") / "run"
+    shutil.copytree(smoke_run, copy, ignore=shutil.ignore_patterns("snapshot.pt", "analysis"))
+    return copy
 
 
 @pytest.fixture(scope="module")

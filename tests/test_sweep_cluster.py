@@ -27,7 +27,7 @@ from cody_tools.sweep import check_shared_root
 RAY = str(Path(sys.executable).parent / "ray")
 TINY = ["--episode-length", "80", "--init-steps", "40", "--eval-every", "80", "--eval-episodes", "1",
         "--batch-size", "8", "--replay-capacity", "1000", "--hidden-dim", "32", "--num-filters", "8",
-        "--latent-dim", "16", "--no-tensorboard"]
+        "--latent-dim", "16", "--no-tensorboard", "--video-every", "0"]
 # Ray's own start-up timeouts (the GCS port file and connection: 30 s by default; the raylet's),
 # raised for a loaded 2-core machine; the readiness wait and the one retry below bound the rest. Ray starts its
 # workers at niceness 15: beside busy processes they get a few percent of a core (importing torch

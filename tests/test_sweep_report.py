@@ -22,7 +22,7 @@ from cody_tools.sweep import SweepConfig, parse_seeds, run_sweep
 from helpers import TINY_NETS, Interrupt, interrupt_at, tiny_config
 
 TINY = dict(episode_length=80, init_steps=40, eval_every=160, eval_episodes=1, batch_size=8,
-            replay_capacity=1000, tensorboard=False, **TINY_NETS)
+            replay_capacity=1000, tensorboard=False, video_every=0, **TINY_NETS)
 
 
 def rows(path: Path) -> list[dict]:
@@ -32,75 +32,72 @@ def rows(path: Path) -> list[dict]:
 
 @pytest.fixture(scope="module")
 def ray_local():
+    """A Ray of this test's own. Its workers run at the niceness of everything else: Ray's
+    default of 15 leaves them a few percent of a core beside busy processes."""
+    import os
+
     import ray
 
-    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-    yield
-    ray.shutdown()
+    before = os.environ.get("RAY_worker_niceness")
+    os.environ["RAY_worker_niceness"] = "0"
+    try:
+        ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+        yield
+    finally:
+        ray.shutdown()
+        if before is None:
+            os.environ.pop("RAY_worker_niceness", None)
+        else:
+            os.environ["RAY_worker_niceness"] = before
 
 
-def sweep_cfg(root: Path, **kw) -> SweepConfig:
-    return SweepConfig(tasks=["cartpole-swingup"], methods=["pixel-sac"], seeds=[1, 2], steps=320,
-                       root=str(root), cpus_per_run=1, overrides=TINY, **kw)
+def sweep_cfg(root: Path, seeds: list[int]) -> SweepConfig:
+    return SweepConfig(tasks=["cartpole-swingup"], methods=["pixel-sac"], seeds=seeds, steps=320,
+                       root=str(root), cpus_per_run=1, overrides=TINY)
 
 
 @pytest.mark.slow
-def test_sweep_runs_then_skips_then_resumes(ray_local, tmp_path):
-    root = tmp_path / "sweep"
-    # seed 2 was interrupted mid-way before the sweep: it must finish from its snapshot
-    partial = root / "cartpole-swingup-pixel-sac-seed2"
+def test_sweep_resumes_reports_failures_and_skips_what_is_done(ray_local, tmp_path):
+    """One grid holds every case, so Ray trains one run's last episode, not six whole runs:
+    seed 1's snapshot is corrupt (its resume fails), seed 2 was interrupted before the sweep
+    (it finishes from its snapshot), seed 3's worker process dies (no exception, no return)."""
+    from cody_tools.sweep import train_one
 
+    def crash_seed3(cfg_dict, run_dir):  # pickled by value into the worker
+        import os
+
+        if cfg_dict["seed"] == 3:
+            os._exit(3)
+        return train_one(cfg_dict, run_dir)
+
+    root = tmp_path / "sweep"
+    bad = root / "cartpole-swingup-pixel-sac-seed1"
+    bad.mkdir(parents=True)
+    (bad / "snapshot.pt").write_text("corrupt")
+    cfg = make_config("paper", task="cartpole-swingup", method="pixel-sac", seed=1, steps=320, progress=False, **TINY)
+    (bad / "config.json").write_text(resolve_task_settings(cfg)[2].to_json())
+    partial = root / "cartpole-swingup-pixel-sac-seed2"
     with pytest.raises(Interrupt):
         train(tiny_config("pixel-sac", seed=2, steps=320, eval_every=160, tensorboard=False), partial,
               callback=interrupt_at(240))
     assert json.loads((partial / "config.json").read_text())["steps"] == 320
-    _, specs = run_sweep(sweep_cfg(root))
-    assert [s.state for s in specs] == ["done", "done"], [s.error for s in specs]
-    for s in specs:
-        steps = [int(r["step"]) for r in rows(Path(s.run_dir) / "train.csv")]
-        assert steps == [80, 160, 240, 320], s.run_dir
-        assert [int(r["step"]) for r in rows(Path(s.run_dir) / "eval.csv")] == [0, 160, 320]
-    state = json.loads((root / "sweep.json").read_text())
-    assert state["grid"]["seeds"] == [1, 2] and [r["state"] for r in state["runs"]] == ["done", "done"]
-    # a second invocation skips both
-    _, again = run_sweep(sweep_cfg(root))
-    assert [s.state for s in again] == ["skipped", "skipped"]
 
-
-@pytest.mark.slow
-def test_failed_run_is_reported_and_others_go_on(ray_local, tmp_path):
-    root = tmp_path / "sweep"
-    bad = root / "cartpole-swingup-pixel-sac-seed1"
-    bad.mkdir(parents=True)
-    (bad / "snapshot.pt").write_text("corrupt")  # resume of this run must fail
-    cfg = make_config("paper", task="cartpole-swingup", method="pixel-sac", seed=1, steps=320, progress=False, **TINY)
-    (bad / "config.json").write_text(resolve_task_settings(cfg)[2].to_json())
-    _, specs = run_sweep(sweep_cfg(root))
+    _, specs = run_sweep(sweep_cfg(root, seeds=[1, 2, 3]), task_fn=crash_seed3)
     states = {s.seed: s for s in specs}
-    assert states[1].state == "failed" and "snapshot.pt" in states[1].error
+    assert states[1].state == "failed" and "snapshot.pt" in states[1].error, states[1].error
     assert Path(states[1].log).is_file() and "Traceback" in Path(states[1].log).read_text()
-    assert states[2].state == "done"
-
-
-@pytest.mark.slow
-def test_a_dead_worker_fails_its_run_and_the_others_finish(ray_local, tmp_path):
-    from cody_tools.sweep import train_one
-
-    def crash_seed1(cfg_dict, run_dir):  # pickled by value into the worker
-        import os
-
-        if cfg_dict["seed"] == 1:
-            os._exit(3)  # the worker process dies: no exception, no return value
-        return train_one(cfg_dict, run_dir)
-
-    root = tmp_path / "sweep"
-    _, specs = run_sweep(sweep_cfg(root), task_fn=crash_seed1)
-    states = {s.seed: s for s in specs}
-    assert states[1].state == "failed" and "worker died" in states[1].error, states[1].error
-    assert states[1].log.endswith("sweep.log")
     assert states[2].state == "done", states[2].error
-    saved = json.loads((root / "sweep.json").read_text())["runs"]
-    assert [r["state"] for r in saved] == ["failed", "done"]
+    assert [int(r["step"]) for r in rows(partial / "train.csv")] == [80, 160, 240, 320]
+    assert [int(r["step"]) for r in rows(partial / "eval.csv")] == [0, 160, 320]
+    assert states[3].state == "failed" and "worker died" in states[3].error, states[3].error
+    assert states[3].log.endswith("sweep.log")
+    state = json.loads((root / "sweep.json").read_text())
+    assert state["grid"]["seeds"] == [1, 2, 3]
+    assert [r["state"] for r in state["runs"]] == ["failed", "done", "failed"]
+
+    # a second invocation skips the finished run and tries the failed ones again
+    _, again = run_sweep(sweep_cfg(root, seeds=[1, 2, 3]), task_fn=crash_seed3)
+    assert [s.state for s in again] == ["failed", "skipped", "failed"]
 
 
 def test_sweep_cli_refuses_bad_training_options_before_starting(tmp_path):

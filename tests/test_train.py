@@ -177,7 +177,8 @@ def test_killed_cli_run_resumes(tmp_path):
     args = [str(exe), "train", "--method", "non-mv", "--steps", "640", "--episode-length", "80",
             "--init-steps", "40", "--eval-every", "160", "--eval-episodes", "1", "--batch-size", "8",
             "--replay-capacity", "1000", "--no-progress", "--hidden-dim", "32", "--num-filters", "8",
-            "--transition-hidden-dim", "32", "--run-dir", str(run)]
+            "--transition-hidden-dim", "32", "--latent-dim", "16", "--video-every", "0", "--no-tensorboard",
+            "--run-dir", str(run)]
     proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 600  # a generous bound: a loaded 2-core machine is slow, not wrong
     try:
