@@ -57,10 +57,11 @@ chromium:
 	@test -x /usr/bin/chromium || (apt-get update && apt-get install -y chromium)
 
 # the suite in TEST_WORKERS processes (pytest-xdist), each test file in one of them: its
-# fixtures are built once, and the two cores of the CI machine are both busy
+# fixtures are built once, and the two cores of the CI machine are both busy; the 30 slowest
+# tests are listed at the end (where the next minutes are to be won)
 TEST_WORKERS ?= 2
 test: $(VENV)/.installed-test chromium
-	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile
+	$(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=30
 
 clean:
 	rm -rf $(VENV) build *.egg-info
