@@ -268,6 +268,13 @@ def build_encoder(arch: dict[str, Any]) -> nn.Module:
                         arch.get("num_filters", 32))
 
 
+def _own_rng():
+    """Build modules whose weights a file then overwrites without drawing from torch's global
+    generator: loading a checkpoint never changes what a seed gives the code after it (e.g. a
+    transfer's new heads, built after its source encoder is opened)."""
+    return torch.random.fork_rng(devices=[])
+
+
 def _header(fmt: str, meta: dict[str, Any]) -> dict[str, Any]:
     return {"format": fmt, "format_version": FORMAT_VERSION, **meta}
 
@@ -329,7 +336,8 @@ def load_encoder(path: str | os.PathLike, device: str | torch.device = "cpu") ->
     """
     data = read_checkpoint(path, ENCODER_FORMAT)
     try:
-        encoder = build_encoder(data["arch"])
+        with _own_rng():
+            encoder = build_encoder(data["arch"])
     except (KeyError, RuntimeError, TypeError, ValueError) as exc:
         raise CheckpointError(f"{path}: its architecture cannot be built ({_first_line(exc)})") from None
     load_weights(encoder, data.get("encoder"), Path(path), "encoder")
@@ -349,10 +357,11 @@ def load_dynamics(path: str | os.PathLike, device: str | torch.device = "cpu") -
     if "transition" not in extras or "action_encoder" not in extras:
         return None
     cfg = data["config"]
-    psi = ActionEncoder(int(data["action_dim"]), cfg["action_embed_dim"], cfg["action_hidden_dim"],
-                        cfg["dynamics_layernorm"])
-    g = TransitionModel(data["latent_dim"], cfg["action_embed_dim"], cfg["transition_hidden_dim"],
-                        cfg["dynamics_layernorm"])
+    with _own_rng():
+        psi = ActionEncoder(int(data["action_dim"]), cfg["action_embed_dim"], cfg["action_hidden_dim"],
+                            cfg["dynamics_layernorm"])
+        g = TransitionModel(data["latent_dim"], cfg["action_embed_dim"], cfg["transition_hidden_dim"],
+                            cfg["dynamics_layernorm"])
     load_weights(psi, extras["action_encoder"], Path(path), "action_encoder")
     load_weights(g, extras["transition"], Path(path), "transition")
     return psi.to(device).eval(), g.to(device).eval()
@@ -413,9 +422,10 @@ def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu",
         raise CheckpointError(f"{path}: its encoder lives in another file ({arch.get('sidecar', arch.get('type'))}); "
                               "load it with cody_tools.encoders.load_policy")
     try:
-        encoder = build_encoder(arch) if arch["type"] in STORED_TYPES else referenced(arch, Path(path))
-        lo, hi = data["log_std_bounds"]
-        actor = Actor(arch["latent_dim"], data["action_dim"], data["hidden_dim"], lo, hi)
+        with _own_rng():
+            encoder = build_encoder(arch) if arch["type"] in STORED_TYPES else referenced(arch, Path(path))
+            lo, hi = data["log_std_bounds"]
+            actor = Actor(arch["latent_dim"], data["action_dim"], data["hidden_dim"], lo, hi)
     except (KeyError, RuntimeError, TypeError, ValueError) as exc:
         if isinstance(exc, CheckpointError):
             raise

@@ -185,10 +185,11 @@ def adapt_obs(obs: torch.Tensor, spec: ObservationSpec | ExternalSpec, where: st
 
 
 def _example(spec: ExternalSpec, n: int = 2) -> torch.Tensor:
-    shape = (n, *spec.obs_shape)
+    """A check input, drawn from a generator of its own (the global one stays where it was)."""
+    shape, gen = (n, *spec.obs_shape), torch.Generator().manual_seed(0)
     if spec.input == "uint8":
-        return torch.randint(0, 256, shape, dtype=torch.uint8)
-    return torch.rand(shape)
+        return torch.randint(0, 256, shape, dtype=torch.uint8, generator=gen)
+    return torch.rand(shape, generator=gen)
 
 
 def _check_output(out: Any, spec: ExternalSpec, n: int, where: str) -> None:

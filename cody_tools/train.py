@@ -14,7 +14,7 @@ import numpy as np
 import torch
 from torch import nn
 
-from .version import __version__
+from .version import __version__, source_commit
 from .agent import Agent
 from .checkpoints import (check_shapes, encoder_arch, encoder_payload, load_snapshot, policy_payload, save_files,
                           snapshot_payload, stores_weights)
@@ -393,7 +393,7 @@ def _train_locked(resolved: TrainConfig, run_dir: Path, resume: bool, force: boo
     device = resolve_device(resolved.device)
     runs.write_json(run_dir, runs.RUN_INFO, {
         "device": str(device), "device_name": device_name(device), "torch": str(torch.__version__),
-        "cody_tools": __version__, "threads": torch.get_num_threads()})
+        "cody_tools": __version__, "threads": torch.get_num_threads(), **source_commit()})
     trainer = Trainer(resolved, run_dir, resume, callback)
     try:
         return trainer.run()

@@ -247,3 +247,20 @@ def test_an_unknown_member_and_a_non_archive_are_refused(paths, tmp_path):
         open_encoder(tmp_path / "extra.json")
     with pytest.raises(CheckpointError, match="not a torch.export archive"):
         open_encoder(tmp_path / "junk.json")
+
+
+def test_opening_a_source_leaves_torchs_global_generator_alone(paths, kind):
+    """Loading builds modules that the file then overwrites; their random initial weights must not
+    come from the global generator, or opening a source would change what a seed gives the
+    code after it (a transfer builds its new heads after opening its source)."""
+    from cody_tools.encoders import load_policy
+
+    torch.manual_seed(123)
+    state = torch.get_rng_state()
+    src = open_encoder(paths[kind])
+    src.training_module()
+    src.dynamics()
+    if kind == "cody":
+        load_policy(SHIPPED_CODY / "policy.pt")
+    assert torch.equal(torch.get_rng_state(), state)
+    assert torch.equal(torch.rand(3), torch.rand(3, generator=torch.Generator().manual_seed(123)))

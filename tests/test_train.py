@@ -38,6 +38,8 @@ def test_smoke_run_writes_every_file(method, tmp_path):
     assert float(evals[-1]["return_mean"]) == pytest.approx(result.eval_return)
     cfg = json.loads((run / "config.json").read_text())
     assert cfg["method"] == method and cfg["action_repeat"] == 8 and cfg["batch_size"] == 8
+    info = json.loads((run / "run_info.json").read_text())
+    assert {"cody_tools", "torch", "device_name", "commit", "modified"} <= set(info)
     enc = load_encoder(run / "encoder.pt")
     assert enc.meta["task"] == "cartpole-swingup" and enc.meta["method"] == method
     assert enc.meta["env_step"] == 160
