@@ -5,9 +5,10 @@ shipped checkpoint in four configurations, each in a fresh subprocess so that ``
 (the threads of Mesa's llvmpipe renderer) takes effect before anything renders:
 
     (a) workers=1, default render threads (how rollouts ran before workers)
-    (b) workers=--workers, default render threads
+    (b) workers=--workers, LP_NUM_THREADS = the cores (llvmpipe's default: the workers' until
+        2026-12-17, when they began to default to one render thread each)
     (c) workers=1, LP_NUM_THREADS=1
-    (d) workers=--workers, LP_NUM_THREADS=1 (spawned workers inherit it)
+    (d) workers=--workers, LP_NUM_THREADS=1 (spawned workers inherit it; what workers do by default)
 
 The time is the wall time of ``collect`` alone (loading the encoder and starting the workers
 included, importing torch not). Prints a Markdown table (seconds, speed-up against (a)), the
@@ -34,7 +35,8 @@ CHECKPOINT = ROOT / "checkpoints" / "cartpole-balance-cody"
 def configs(workers: int) -> list[dict]:
     """The four configurations: name, label, worker count and LP_NUM_THREADS (None: unset)."""
     return [dict(name="a", label="workers=1, default render threads", workers=1, lp_num_threads=None),
-            dict(name="b", label=f"workers={workers}, default render threads", workers=workers, lp_num_threads=None),
+            dict(name="b", label=f"workers={workers}, render threads = cores (the workers' default before "
+                 "2026-12-17)", workers=workers, lp_num_threads=os.cpu_count()),
             dict(name="c", label="workers=1, LP_NUM_THREADS=1", workers=1, lp_num_threads=1),
             dict(name="d", label=f"workers={workers}, LP_NUM_THREADS=1", workers=workers, lp_num_threads=1)]
 

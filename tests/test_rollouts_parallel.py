@@ -109,3 +109,19 @@ def test_bad_worker_counts_are_refused():
 def test_browse_defaults_to_the_available_cores():
     assert default_workers() == len(os.sched_getaffinity(0))
     assert BrowseConfig([str(SHIPPED)]).workers == default_workers()
+
+
+def test_a_worker_renders_on_one_thread_unless_told_otherwise(run, monkeypatch):
+    from cody_tools.analysis import rollouts
+
+    monkeypatch.delenv("LP_NUM_THREADS", raising=False)
+    monkeypatch.setattr(rollouts, "_WORKER", {})
+    threads = torch.get_num_threads()  # the initializer sets torch's threads as a worker's
+    try:
+        rollouts._init_worker(run / "encoder.pt", None)
+        assert os.environ["LP_NUM_THREADS"] == "1"
+        monkeypatch.setenv("LP_NUM_THREADS", "3")
+        rollouts._init_worker(run / "encoder.pt", None)
+        assert os.environ["LP_NUM_THREADS"] == "3"  # the user's choice stands
+    finally:
+        torch.set_num_threads(threads)

@@ -249,7 +249,14 @@ def _run_in_process(enc: EncoderSource, act: Act | None, episodes: int, seed: in
 
 
 def _init_worker(path: Path, policy: Path | None) -> None:
-    """Load the encoder, the policy and an environment once in a worker process."""
+    """Load the encoder, the policy and an environment once in a worker process.
+
+    Each worker renders on one llvmpipe thread unless ``LP_NUM_THREADS`` is set (it is read when
+    the first render creates the GL context, which happens below): workers that each spread
+    their renders over every core only contend (docs/performance.md: 2 single-threaded workers
+    roll out 30 cartpole episodes in 153 s, 2 with the default threads in 202 s).
+    """
+    os.environ.setdefault("LP_NUM_THREADS", "1")
     torch.set_num_threads(1)
     enc = open_encoder(path)
     _WORKER.update(enc=enc, act=_load_actor(policy, enc, path), env=_rollout_env(enc))
