@@ -24,7 +24,7 @@ CODY := checkpoints/cartpole-balance-cody
 PIXEL_SAC := checkpoints/cartpole-balance-pixel-sac
 RAD := checkpoints/cartpole-balance-rad
 
-# every tool once, on 2 CPU cores in under 10 minutes: a smoke training run, a transfer of the
+# every tool once, on 2 CPU cores in 5 to 15 minutes: a smoke training run, a transfer of the
 # shipped CoDy encoder, and t-SNE grids and a Markov table of the two shipped checkpoints
 demo: $(VENV)/.installed
 	@echo "== 1/5  cody train: a smoke CoDy run on cartpole-swingup"
