@@ -79,15 +79,21 @@ def wait_until(cond, timeout: float, every: float = 0.1) -> bool:
     return bool(cond())
 
 
-def shipped_copy(name: str, folder) -> "Path":
-    """A copy of the shipped checkpoint ``checkpoints/<name>`` (encoder, policy, config) in
-    ``folder``/<name>: what a test writes beside it (rollout caches) stays out of the repository."""
+def run_copy(src, run) -> "Path":
+    """A copy of run folder ``src``'s encoder, policy and config at ``run``: what a test writes
+    beside it (rollout caches) stays out of the folder it came from."""
     import shutil
     from pathlib import Path
 
-    src = Path(__file__).resolve().parent.parent / "checkpoints" / name
-    run = Path(folder) / name
+    run = Path(run)
     run.mkdir(parents=True)
     for file in ("encoder.pt", "policy.pt", "config.json"):
-        shutil.copy(src / file, run / file)
+        shutil.copy(Path(src) / file, run / file)
     return run
+
+
+def shipped_copy(name: str, folder) -> "Path":
+    """``run_copy`` of the shipped checkpoint ``checkpoints/<name>`` in ``folder``/<name>."""
+    from pathlib import Path
+
+    return run_copy(Path(__file__).resolve().parent.parent / "checkpoints" / name, Path(folder) / name)

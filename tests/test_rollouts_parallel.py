@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import os
-import shutil
 from dataclasses import fields
 from pathlib import Path
 
@@ -18,7 +17,7 @@ from cody_tools.analysis.rollouts import (Rollouts, cache_path, collect, default
 from cody_tools.errors import UsageError
 from cody_tools.encoders import open_encoder
 from cody_tools.viewer import BrowseConfig
-from helpers import one_line_error
+from helpers import one_line_error, run_copy
 
 SHIPPED = Path(__file__).resolve().parent.parent / "checkpoints" / "cartpole-balance-cody"
 SEED = 7
@@ -40,9 +39,7 @@ def first_episodes(ro: Rollouts, n: int) -> Rollouts:
 def run(smoke_run, tmp_path_factory) -> Path:
     """A copy of the tiny trained run (short episodes: the tests compare every step of a few), so
     the cache the tests write stays out of the folder other tests share."""
-    copy = tmp_path_factory.mktemp("rollouts") / "run"
-    shutil.copytree(smoke_run, copy, ignore=shutil.ignore_patterns("snapshot.pt", "analysis"))
-    return copy
+    return run_copy(smoke_run, tmp_path_factory.mktemp("rollouts") / "run")
 
 
 @pytest.fixture(scope="module")

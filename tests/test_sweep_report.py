@@ -34,21 +34,15 @@ def rows(path: Path) -> list[dict]:
 def ray_local():
     """A Ray of this test's own. Its workers run at the niceness of everything else: Ray's
     default of 15 leaves them a few percent of a core beside busy processes."""
-    import os
-
     import ray
 
-    before = os.environ.get("RAY_worker_niceness")
-    os.environ["RAY_worker_niceness"] = "0"
-    try:
+    with pytest.MonkeyPatch.context() as env:
+        env.setenv("RAY_worker_niceness", "0")
         ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
-        yield
-    finally:
-        ray.shutdown()
-        if before is None:
-            os.environ.pop("RAY_worker_niceness", None)
-        else:
-            os.environ["RAY_worker_niceness"] = before
+        try:
+            yield
+        finally:
+            ray.shutdown()
 
 
 def sweep_cfg(root: Path, seeds: list[int]) -> SweepConfig:
