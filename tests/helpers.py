@@ -2,7 +2,37 @@
 
 from __future__ import annotations
 
+import math
+
+import numpy as np
+
 from cody_tools.config import TrainConfig, make_config
+
+EPS32 = float(np.finfo(np.float32).eps)  # 1.19e-7: float32's unit roundoff doubled
+
+
+def f32_tol(fan_in: int, layers: int = 1) -> float:
+    """How far apart two float32 evaluations of one network (or loss) may be, relative to its
+    values, when they sum in another order: another batch size, another CPU's kernels, TorchScript
+    against eager. Rounding in a reordered sum of n terms grows like sqrt(n) * eps for terms of
+    either sign (the random-walk model of float error; the worst case n * eps needs every rounding
+    to go one way): 4 of those per layer of fan-in ``fan_in`` at most, through ``layers`` layers.
+    A wrong weight, mapping or activation moves the values by orders of magnitude more.
+
+    Args:
+        fan_in: the longest sum in the computation (a Linear's inputs, a conv's 3x3xC).
+        layers: how many such layers the values pass through (each rounds anew).
+    """
+    return 4.0 * layers * math.sqrt(fan_in) * EPS32
+
+
+# float32 tolerances of the networks the tests use (the longest sum, the layers it passes):
+# the cody encoder on 84 px, 32 filters (a Linear over 35*35*32 features after 4 convs, then
+# LayerNorm), the tiny test nets (8 filters: 35*35*8), the DrQ-v2-shaped external encoder of
+# tests/test_external.py (64 px: 25*25*32, then LayerNorm and tanh)
+CODY_TOL = f32_tol(35 * 35 * 32, layers=6)
+TINY_TOL = f32_tol(35 * 35 * 8, layers=6)
+DRQ_TOL = f32_tol(25 * 25 * 32, layers=6)
 
 TINY_NETS = dict(hidden_dim=32, num_filters=8, latent_dim=16, action_hidden_dim=16,
                  transition_hidden_dim=32, action_embed_dim=8)

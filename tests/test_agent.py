@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from helpers import TINY_NETS, assert_lockstep_updates
+from helpers import TINY_NETS, assert_lockstep_updates, f32_tol
 
 from cody_tools.agent import Agent, scale_grad
 from cody_tools.config import make_config
@@ -223,7 +223,8 @@ def test_aux_total_is_weighted_sum(method):
     cfg = agent.cfg
     w = {"mvmi": cfg.mvmi_weight, "tmi": cfg.tmi_weight, "pred": cfg.pred_weight, "curl": cfg.curl_weight}
     expected = sum(w[o] * m[f"losses/{o}"] for o in METHODS[method].objectives)
-    torch.testing.assert_close(m["losses/aux_total"], expected, rtol=1e-5, atol=1e-5)
+    # a weighted sum of at most 3 float32 terms: a few units of roundoff of the largest term
+    torch.testing.assert_close(m["losses/aux_total"], expected, rtol=f32_tol(3), atol=f32_tol(3) * max(w.values()))
 
 
 @pytest.mark.parametrize("method", WITH_AUX)

@@ -22,7 +22,7 @@ from cody_cli.main import app
 from cody_tools.encoders import EncoderSource, open_encoder, resolve
 from cody_tools.errors import CheckpointError
 from cody_tools.external import export_encoder
-from helpers import one_line_error
+from helpers import CODY_TOL, DRQ_TOL, one_line_error
 from test_external import META, DrQStyleEncoder
 
 runner = CliRunner()
@@ -70,7 +70,8 @@ def test_every_source_provides_the_protocol(paths, kind):
     module = src.training_module()
     assert not any(p.requires_grad for p in module.parameters())
     with torch.no_grad():
-        np.testing.assert_allclose(module(torch.as_tensor(obs)).numpy(), z, rtol=1e-5, atol=1e-5)
+        tol = CODY_TOL if kind == "cody" else DRQ_TOL  # float32 rounding of the network's longest sums
+        np.testing.assert_allclose(module(torch.as_tensor(obs)).numpy(), z, rtol=tol, atol=tol)
     assert (src.dynamics() is not None) == (kind == "cody")  # the shipped CoDy run kept its transition model
     lines = dict(src.describe())
     assert lines["latent size"] == str(src.latent_dim) and lines["task"] == "cartpole-balance"
@@ -121,8 +122,9 @@ def test_transfer_smoke_on_every_source(paths, kind, tmp_path):
     obs = np.random.default_rng(1).integers(0, 256, (2, 9, 84, 84) if kind == "cody" else (2, 6, 64, 64),
                                             dtype=np.uint8)
     with torch.no_grad():
+        tol = CODY_TOL if kind == "cody" else DRQ_TOL
         np.testing.assert_allclose(policy.encoder(torch.as_tensor(obs)).numpy(), open_encoder(paths[kind]).encode(obs),
-                                   rtol=1e-5, atol=1e-5)
+                                   rtol=tol, atol=tol)
 
 
 # torch.export ------------------------------------------------------------------------------------
@@ -130,8 +132,9 @@ def test_a_drqv2_shaped_network_gives_the_same_latents_both_ways(paths, network)
     obs = np.random.default_rng(2).integers(0, 256, (9, 9, 84, 84), dtype=np.uint8)
     ts, ex = open_encoder(paths["torchscript"]), open_encoder(paths["export"])
     np.testing.assert_array_equal(ts.encode(obs), ex.encode(obs))
-    # the batch size is dynamic (a batch of 1 rounds its float32 convolutions differently)
-    np.testing.assert_allclose(ex.encode(obs[:1]), ex.encode(obs)[:1], rtol=0, atol=1e-6)
+    # the batch size is dynamic; a batch of 1 sums its float32 convolutions in another order
+    # (1.4e-6 apart on an AVX512 EPYC): the tolerance is float32's for the network's longest sums
+    np.testing.assert_allclose(ex.encode(obs[:1]), ex.encode(obs)[:1], rtol=0, atol=DRQ_TOL)
     side = json.loads(paths["export"].read_text())
     assert side["network"] == "export" and side["format_version"] == 2 and side["file"] == "drq-ex.pt2"
     assert "network" not in json.loads(paths["torchscript"].read_text())  # old readers still take TorchScript

@@ -9,7 +9,11 @@ import json
 import pytest
 import torch
 
-from helpers import TINY_NETS, tiny_config
+from helpers import EPS32, TINY_NETS, TINY_TOL, tiny_config
+
+# Adam's first step moves a weight by lr * g / (|g| + eps): a gradient re-computed in float32 (off
+# by TINY_TOL relative at most) moves it by lr * TINY_TOL at most, plus the weight's own roundoff
+STEP_TOL = 1e-3 * TINY_TOL + 4 * EPS32
 
 from cody_tools import agent as agent_module
 from cody_tools.agent import Agent
@@ -122,7 +126,7 @@ def test_separate_with_aux_lr_zero_is_one_adam_step_on_the_critic_gradient():
     params = list(ref.encoder.parameters())
     expected = adam_step(params, torch.autograd.grad(critic_loss, params), ref.cfg.critic_lr)
     for got, want in zip(encoder_state(agent), expected):
-        torch.testing.assert_close(got, want, rtol=0, atol=1e-7)
+        torch.testing.assert_close(got, want, rtol=0, atol=STEP_TOL)
     assert any(not torch.equal(a, b.detach()) for a, b in zip(encoder_state(agent), params))
 
 
@@ -143,7 +147,7 @@ def test_separate_is_two_adam_steps_each_on_its_own_gradient():
     # the auxiliary optimiser's own Adam state: its first step is lr * g / (|g| + eps) per element
     expected = adam_step(after_critic, g_aux, 3e-4)
     for got, want in zip(encoder_state(agent), expected):
-        torch.testing.assert_close(got, want, rtol=0, atol=1e-7)
+        torch.testing.assert_close(got, want, rtol=0, atol=STEP_TOL)
 
 
 def test_joint_is_one_adam_step_on_the_scaled_sum():
@@ -154,7 +158,7 @@ def test_joint_is_one_adam_step_on_the_scaled_sum():
     for p, want in zip(agent.encoder.parameters(), summed):
         assert (p.grad - want).norm() <= 1e-4 * want.norm()
     for got, want in zip(encoder_state(agent), adam_step(params, summed, 1e-3)):
-        torch.testing.assert_close(got, want, rtol=0, atol=1e-7)
+        torch.testing.assert_close(got, want, rtol=0, atol=STEP_TOL)
 
 
 # CURL steps the encoder at its own rate --------------------------------------------------------

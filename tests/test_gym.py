@@ -23,7 +23,7 @@ from cody_tools import load_encoder  # noqa: E402
 from cody_tools.envs import TASKS, make_env  # noqa: E402
 from cody_tools.errors import CheckpointError, UnknownTaskError, UsageError  # noqa: E402
 from cody_tools.external import export_encoder, load_external  # noqa: E402
-from helpers import one_line_error  # noqa: E402
+from helpers import CODY_TOL, f32_tol, one_line_error  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 SHIPPED = ROOT / "checkpoints" / "cartpole-balance-cody"
@@ -173,7 +173,8 @@ def test_encoded_observations_equal_encode_of_the_raw_observations(shipped):
         assert all(z.shape == (50,) and z.dtype == np.float32 for z in latents)
         for z, pixels in zip(latents, raw.seen, strict=True):
             np.testing.assert_array_equal(z, shipped.encode(pixels[None])[0])
-        np.testing.assert_allclose(np.stack(latents), shipped.encode(np.stack(raw.seen)), rtol=0, atol=1e-5)
+        # one batch against one at a time: float32 sums in another order
+        np.testing.assert_allclose(np.stack(latents), shipped.encode(np.stack(raw.seen)), rtol=0, atol=CODY_TOL)
         assert not np.allclose(latents[0], latents[3])
     finally:
         env.close()
@@ -296,7 +297,8 @@ def test_external_encoders_are_adapted_and_checked(tmp_path):
         latents = [env.reset(seed=5)[0]] + [env.step(np.ones(1, np.float32))[0] for _ in range(2)]
         for z, pixels in zip(latents, raw.seen, strict=True):
             np.testing.assert_array_equal(z, external.encode(pixels[None])[0])
-        np.testing.assert_allclose(np.stack(latents), external.encode(np.stack(raw.seen)), rtol=0, atol=1e-5)
+        np.testing.assert_allclose(np.stack(latents), external.encode(np.stack(raw.seen)), rtol=0,
+                                   atol=f32_tol(8 * 11 * 11, layers=2))  # TwoFrameEncoder's sums
     finally:
         env.close()
     one_frame = gymnasium.make(SWINGUP, frame_stack=1)
@@ -335,6 +337,6 @@ def test_latents_are_computed_on_the_device_the_encoder_sits_on(shipped):
     try:
         z, _ = env.reset(seed=0)
         assert next(env.encoder.encoder.parameters()).device.type == "cuda" and isinstance(z, np.ndarray)
-        np.testing.assert_allclose(z, shipped.encode(raw.seen[0][None])[0], rtol=0, atol=1e-4)
+        np.testing.assert_allclose(z, shipped.encode(raw.seen[0][None])[0], rtol=0, atol=CODY_TOL)  # GPU vs CPU kernels
     finally:
         env.close()

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 import torch
 
-from helpers import TINY_NETS, Interrupt, assert_lockstep_updates, interrupt_at, tiny_config
+from helpers import TINY_NETS, TINY_TOL, Interrupt, assert_lockstep_updates, interrupt_at, tiny_config
 
 from cody_tools.agent import Agent
 from cody_tools.checkpoints import load_snapshot
@@ -37,10 +37,10 @@ def test_cached_latent_update_equals_a_re_encoding_update():
         latents = Batch(a.encoder(obs), action, reward, torch.ones(16, 1), a.encoder(nxt), latent=True)
     encoder = {k: v.clone() for k, v in a.encoder.state_dict().items()}
     # update 0 steps the actor too, update 1 does not
-    assert_lockstep_updates(a, frames, b, latents, seeds=(10, 11, 12), rtol=1e-5, atol=1e-6)
+    assert_lockstep_updates(a, frames, b, latents, seeds=(10, 11, 12), rtol=TINY_TOL, atol=TINY_TOL)
     for name in ("critic", "actor"):
         for (k, pa), pb in zip(getattr(a, name).named_parameters(), getattr(b, name).parameters()):
-            torch.testing.assert_close(pb, pa, rtol=1e-5, atol=1e-6, msg=f"{name}.{k}")
+            torch.testing.assert_close(pb, pa, rtol=TINY_TOL, atol=TINY_TOL, msg=f"{name}.{k}")
     assert all(torch.equal(encoder[k], v) for k, v in a.encoder.state_dict().items())
     assert all(torch.equal(encoder[k], v) for k, v in b.encoder.state_dict().items())
 

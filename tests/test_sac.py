@@ -9,7 +9,7 @@ import pytest
 import torch
 from torch.distributions import Normal, TanhTransform, TransformedDistribution
 
-from helpers import TINY_NETS, tiny_config
+from helpers import TINY_NETS, TINY_TOL, tiny_config  # TINY_TOL: float32 sums of the tiny nets
 
 from cody_tools.agent import Agent
 from cody_tools.config import make_config
@@ -60,7 +60,7 @@ def test_bellman_target_uses_min_of_target_qs_entropy_and_discount():
         y = batch.reward + 0.99 * batch.discount * (torch.minimum(tq1, tq2) - 0.1 * logp_next)
         q1, q2 = ref.critic(batch.obs, batch.action)
         expected = ((q1 - y) ** 2).mean() + ((q2 - y) ** 2).mean()
-    torch.testing.assert_close(metrics["losses/critic"], expected, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(metrics["losses/critic"], expected, rtol=TINY_TOL, atol=TINY_TOL)
 
 
 def test_next_action_in_the_target_comes_from_the_target_encoder_and_online_actor():
@@ -86,7 +86,7 @@ def test_next_action_in_the_target_comes_from_the_target_encoder_and_online_acto
         _, a_w, logp_w = ref.actor(z_wrong)
         y_w = batch.reward + 0.99 * (torch.minimum(*ref.critic_target(z_wrong, a_w)) - 0.1 * logp_w)
         wrong = ((q1 - y_w) ** 2).mean() + ((q2 - y_w) ** 2).mean()
-    torch.testing.assert_close(metrics["losses/critic"], expected, rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(metrics["losses/critic"], expected, rtol=TINY_TOL, atol=TINY_TOL)
     assert not torch.allclose(wrong, expected, rtol=1e-3)
 
 
@@ -107,9 +107,9 @@ def test_actor_and_temperature_losses_after_the_critic_step():
     torch.manual_seed(21)
     metrics = agent.update(batch)
     actor_loss, alpha_loss, logp = actor_losses_by_hand(ref, batch, 21)
-    torch.testing.assert_close(metrics["losses/actor"], actor_loss, rtol=1e-5, atol=1e-6)
-    torch.testing.assert_close(metrics["losses/alpha"], alpha_loss, rtol=1e-5, atol=1e-6)
-    torch.testing.assert_close(metrics["train/entropy"], -logp.mean(), rtol=1e-5, atol=1e-6)
+    torch.testing.assert_close(metrics["losses/actor"], actor_loss, rtol=TINY_TOL, atol=TINY_TOL)
+    torch.testing.assert_close(metrics["losses/alpha"], alpha_loss, rtol=TINY_TOL, atol=TINY_TOL)
+    torch.testing.assert_close(metrics["train/entropy"], -logp.mean(), rtol=TINY_TOL, atol=TINY_TOL)
 
 
 def test_actor_sees_the_critic_after_its_step():

@@ -9,7 +9,7 @@ from cody_tools.agent import Agent
 from cody_tools.config import make_config
 from cody_tools.networks import PixelEncoder
 from cody_tools.replay import Batch
-from helpers import TINY_NETS
+from helpers import TINY_NETS, TINY_TOL
 
 B, A = 16, 2
 
@@ -60,7 +60,7 @@ def test_channels_last_encoder_equals_plain_convolution():
     for layer in enc.convs:
         x = layer(x.contiguous())
     flat = x.permute(0, 2, 3, 1).reshape(4, -1)
-    torch.testing.assert_close(enc(obs), enc.head(flat), rtol=1e-5, atol=1e-5)
+    torch.testing.assert_close(enc(obs), enc.head(flat), rtol=TINY_TOL, atol=TINY_TOL)  # other memory layouts, other sums
 
 
 @pytest.mark.slow

@@ -15,7 +15,7 @@ from cody_tools.analysis.rollouts import cache_path
 from cody_tools.analysis.tsne import parse_grid, sample_evenly
 from cody_tools.checkpoints import load_encoder
 from cody_tools.errors import UsageError
-from helpers import one_line_error
+from helpers import CODY_TOL, one_line_error
 
 runner = CliRunner()
 SMALL = dict(episodes=4, points=30, grid="6x6", perplexity=5.0, cell_px=10, show_progress=False)
@@ -34,7 +34,7 @@ def test_rollouts_have_aligned_fields_and_true_latents(smoke_run):
     # at an episode start the stack is 3 copies of the first frame, so its latent is reproducible
     enc = load_encoder(smoke_run / "encoder.pt")
     first = np.concatenate([ro.frames[0]] * 3)[None]
-    np.testing.assert_allclose(enc.encode(first)[0], ro.latents[0], rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(enc.encode(first)[0], ro.latents[0], rtol=CODY_TOL, atol=CODY_TOL)  # batch of 1 vs many
 
 
 def test_rollouts_are_cached_and_deterministic(smoke_run):

@@ -13,7 +13,7 @@ from typer.testing import CliRunner
 
 from cody_cli.main import app as cli_app
 from helpers import one_line_error as cli_one_line_error
-from helpers import save_edited
+from helpers import CODY_TOL, save_edited
 from cody_tools.analysis.rollouts import Rollouts, cache_path, collect, encode_rollouts
 from cody_tools.checkpoints import load_encoder
 from cody_tools.errors import UsageError
@@ -446,7 +446,7 @@ def test_build_state_shares_rollouts_across_checkpoints(smoke_run, tmp_path):
     ro = collect(smoke_run, episodes=2, seed=4, policy="random", show_progress=False)
     np.testing.assert_array_equal(st.views[0].latents, ro.latents)
     np.testing.assert_allclose(st.views[1].latents, encode_rollouts(ro, load_encoder(other / "encoder.pt")),
-                               rtol=1e-5, atol=1e-5)
+                               rtol=CODY_TOL, atol=CODY_TOL)  # float32 sums in other batches
     assert not np.allclose(st.views[0].latents, st.views[1].latents)
     assert len({v.name for v in st.views}) == 2 and st.task == "cartpole-swingup"
     assert all(v.points.shape == (len(ro), 3) for v in st.views)
