@@ -22,12 +22,13 @@ from pathlib import Path
 import numpy as np
 
 REPO = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(REPO / "tests"))  # the page driver is test code (tests/browser_pages.py)
 COLOURINGS = ("reward", "episode", "step")
 
 
 def start_server(run: str, episodes: int) -> tuple[subprocess.Popen, str]:
     """`cody browse` on any free port; returns the process and its address."""
-    from cody_tools.viewer import pages
+    import browser_pages as pages
 
     proc = subprocess.Popen([sys.executable, "-m", "cody_cli.main", "browse", run, "--port", "0",
                              "--projection", "pca", "--episodes", str(episodes)],
@@ -62,7 +63,7 @@ def main() -> None:
 
     from playwright.sync_api import sync_playwright
 
-    from cody_tools.viewer import pages
+    import browser_pages as pages
 
     proc, url = start_server(args.run, args.episodes)
     try:

@@ -1,7 +1,7 @@
 """`cody browse` serving several researchers at once: every page has its own selection and colouring,
 a page that leaves frees its session, and the server's memory stays bounded over many interactions.
 
-The browser tests drive real headless Chromium pages (``cody_tools.viewer.pages``) and read what
+The browser tests drive real headless Chromium pages (``tests/browser_pages.py``) and read what
 each page shows; the 8-page test runs `cody browse` as its own process, so that its resident
 memory is the server's alone. The round trip of a click is measured by
 scripts/bench_browse_clients.py (docs/performance.md), not here.
@@ -57,7 +57,7 @@ def test_a_fork_has_its_own_selection_and_colouring_over_shared_arrays():
 # real pages
 @pytest.fixture(scope="module")
 def chromium():
-    from cody_tools.viewer import pages
+    import browser_pages as pages
 
     if not pages.CHROMIUM.exists():
         pytest.skip(f"{pages.CHROMIUM} is missing (apt-get install chromium)")
@@ -72,7 +72,7 @@ def chromium():
 
 def click_some_point(page, targets: np.ndarray) -> int:
     """Click targets in turn until the page shows a newly selected row; return it."""
-    from cody_tools.viewer import pages
+    import browser_pages as pages
 
     for xy in targets:
         row, _ = pages.click_and_wait(page, xy, timeout_s=8.0)
@@ -83,7 +83,8 @@ def click_some_point(page, targets: np.ndarray) -> int:
 
 @pytest.mark.browser
 def test_two_pages_select_on_their_own_and_a_closed_page_frees_its_session(smoke_run, chromium):
-    from cody_tools.viewer import BrowseConfig, browse, pages
+    import browser_pages as pages
+    from cody_tools.viewer import BrowseConfig, browse
 
     app = browse(BrowseConfig([str(smoke_run)], port=0, projection="pca", episodes=5, show_progress=False),
                  block=False)
@@ -126,7 +127,7 @@ class BrowseProcess:
     """`cody browse` in a process of its own; ``lines`` collects its stderr (pages connecting, leaving)."""
 
     def __init__(self, run: Path) -> None:
-        from cody_tools.viewer import pages
+        import browser_pages as pages
 
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "cody_cli.main", "browse", str(run), "--port", "0", "--projection", "pca",
@@ -156,7 +157,7 @@ class BrowseProcess:
 @pytest.mark.slow
 @pytest.mark.browser
 def test_eight_pages_keep_their_own_selections_and_the_server_memory_stays_bounded(smoke_run, chromium):
-    from cody_tools.viewer import pages
+    import browser_pages as pages
 
     server = BrowseProcess(smoke_run)
     try:

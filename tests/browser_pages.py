@@ -1,8 +1,9 @@
 """Headless Chromium pages on a running `cody browse`, driven as a researcher would: click points,
 read the selection the page shows, switch the colouring.
 
-For tests/test_browse_clients.py and scripts/bench_browse_clients.py; needs playwright (the
-``test`` extra) and Debian's chromium. Everything here reads the page, not the server.
+For tests/test_browse_clients.py and scripts/bench_browse_clients.py (test code, not the library:
+it is not installed); needs playwright (the ``test`` extra) and Debian's chromium. Everything here
+reads the page, not the server.
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from ..analysis.coloring import LABELS
+from cody_tools.analysis.coloring import LABELS
 
 CHROMIUM = Path("/usr/bin/chromium")
 CHROMIUM_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
