@@ -10,6 +10,10 @@ Two families (docs/metrics.md has one formula for each):
 - self-prediction: each encoder predicts its own next latent. The Gaussian conditional mutual
   information of z_{t+1} and the past given (z_t, a_t) adds up over dimensions, so appended
   dimensions that nothing predicts cannot dilute it, unlike the ratio of errors.
+
+A latent wider than ``MAX_LATENT_DIMS`` is measured as its leading principal components, fitted
+on each split's training episodes (never the held-out ones): the regressors' cost grows with the
+cube of their input width and the self CMI needs many more held-out rows than dimensions.
 """
 
 from __future__ import annotations
@@ -26,6 +30,7 @@ from .resample import (BOOTSTRAP, MIN_INTERVAL_EPISODES, Interval, Residuals, Sp
 TEST_FRACTION = 1 / 3
 HISTORIES = (1, 2, 4)
 ORACLE, ACTIONS_ONLY = "true state s_t (oracle)", "actions only (no latent)"
+MAX_LATENT_DIMS = 256   # wider latents: their leading principal components (docs/performance.md has the costs)
 _EPS = 1e-12
 
 
@@ -150,15 +155,16 @@ class _Fitter:
         yhat, validation = fit_predict_cv(self.model, self.seed, x[tr], y[tr], self.data.episodes[rows][tr], x[~tr])
         return _Fit(yhat, validation)
 
-    def residuals(self, y: np.ndarray, yhat: np.ndarray, rows: np.ndarray) -> Residuals:
-        """Residuals of held-out predictions ``yhat`` (made for the test rows of ``rows``)."""
+    def residuals(self, y: np.ndarray, yhat: np.ndarray, rows: np.ndarray, moments: bool = False) -> Residuals:
+        """Residuals of held-out predictions ``yhat`` (made for the test rows of ``rows``), with
+        their per-episode second moments when ``moments`` (what a log-determinant needs)."""
         tr = self._train(rows)
         mean, std = y[tr].mean(axis=0), y[tr].std(axis=0)
         ep = self.data.episodes[rows][~tr]
-        return Residuals.of(y[~tr], yhat, ep, self.test_eps, mean, np.where(std > _EPS, std, 1.0))
+        return Residuals.of(y[~tr], yhat, ep, self.test_eps, mean, np.where(std > _EPS, std, 1.0), moments=moments)
 
-    def history_pair(self, z: np.ndarray, y: np.ndarray, rows: np.ndarray,
-                     hs: tuple[int, ...]) -> tuple[Residuals, dict[int, Residuals]]:
+    def history_pair(self, z: np.ndarray, y: np.ndarray, rows: np.ndarray, hs: tuple[int, ...],
+                     moments: bool = False) -> tuple[Residuals, dict[int, Residuals]]:
         """Residuals of the present-only regressor and of each history regressor.
 
         The history regressor of a target is the one fitted on (z_t, a_t, ..., z_{t-h}, a_{t-h})
@@ -172,8 +178,8 @@ class _Fitter:
         for h in hs:
             full = self.fit(design(z, a, rows, h), y, rows)
             use = full.validation < now.validation
-            hist[h] = self.residuals(y, np.where(use[None, :], full.yhat, now.yhat), rows)
-        return self.residuals(y, now.yhat, rows), hist
+            hist[h] = self.residuals(y, np.where(use[None, :], full.yhat, now.yhat), rows, moments)
+        return self.residuals(y, now.yhat, rows, moments), hist
 
 
 def _state_statistics(fit: _Fitter, z: np.ndarray, rows: np.ndarray, hs: tuple[int, ...]) -> dict[str, Statistic]:
@@ -202,7 +208,7 @@ def _self_statistics(fit: _Fitter, z: np.ndarray, rows: np.ndarray, hs: tuple[in
     history regressor keeps the present-only prediction there).
     """
     keep = _varying(z[np.isin(fit.data.episodes, fit.train_eps)])
-    now, hist = fit.history_pair(z, z[rows + 1][:, keep], rows, hs[-1:])
+    now, hist = fit.history_pair(z, z[rows + 1][:, keep], rows, hs[-1:], moments=True)
     out: dict[str, Statistic] = {"self_error": now.normalised}
     for h in hs[-1:]:
         out[f"self_cmi_h{h}"] = lambda w, n=now, p=hist[h]: 0.5 * (n.logdet(w) - p.logdet(w))
@@ -229,6 +235,42 @@ def _own_statistics(fit: _Fitter, z: np.ndarray, zhat_next: np.ndarray, rows: np
 
 
 @dataclass
+class Reduction:
+    """A latent measured as its leading principal components.
+
+    Args:
+        dims: the latent's own width.
+        components: how many leading principal components every regressor and probe saw.
+        explained: per split, the share of the training rows' variance those components keep.
+    """
+
+    dims: int
+    components: int
+    explained: list[float] = field(default_factory=list)
+
+    def describe(self) -> str:
+        """'1024 -> PCA 256 (92% of the variance)', the lowest share over splits."""
+        return f"{self.dims} -> PCA {self.components} ({100 * min(self.explained):.0f}% of the variance)"
+
+
+def principal_components(z: np.ndarray, fit_rows: np.ndarray, k: int) -> tuple[np.ndarray, float]:
+    """Every row of ``z`` projected on the ``k`` leading principal components of ``z[fit_rows]``
+    (centred on their mean; no other row is looked at), and the share of the ``fit_rows``'
+    variance those components keep."""
+    fit = z[fit_rows]
+    mean = fit.mean(axis=0)
+    _, s, vt = np.linalg.svd(fit - mean, full_matrices=False)
+    var = s ** 2
+    return (z - mean) @ vt[:k].T, float(var[:k].sum() / max(var.sum(), _EPS))
+
+
+def check_max_dims(max_dims: int | None) -> None:
+    """Refuse a latent limit below 1 (None: no limit)."""
+    if max_dims is not None and max_dims < 1:
+        raise UsageError(f"max_dims {max_dims}: give at least 1 principal component, or None for no limit")
+
+
+@dataclass
 class Measures:
     """Every figure of every encoder, and each one's paired difference to the first encoder.
 
@@ -236,6 +278,7 @@ class Measures:
     the same held-out episodes (a: the first encoder, or every earlier one with ``all_pairs``). References (the
     oracle and actions only) have the state-anchored figures only; ``explained`` (an encoder's
     next-state error below that of actions only) is 0 for a latent that holds nothing.
+    ``reduced[name]`` says how a latent wider than the limit was reduced (absent: measured whole).
     """
 
     rows: dict[str, dict[str, Interval]] = field(default_factory=dict)
@@ -243,11 +286,13 @@ class Measures:
     heldout_episodes: int = 0
     histories: tuple[int, ...] = HISTORIES
     splits: int = 1
+    reduced: dict[str, Reduction] = field(default_factory=dict)
 
 
 def measure(latents: dict[str, np.ndarray], data: MarkovData, *, own: dict[str, np.ndarray] | None = None,
             histories: tuple[int, ...] | list[int] = HISTORIES, model: str = "ridge", seed: int = 0,
-            splits: int = 1, references: bool = True, all_pairs: bool = False) -> Measures:
+            splits: int = 1, references: bool = True, all_pairs: bool = False,
+            max_dims: int | None = MAX_LATENT_DIMS) -> Measures:
     """Measure every latent on the same rows, splits and bootstrap resamples.
 
     Args:
@@ -261,11 +306,15 @@ def measure(latents: dict[str, np.ndarray], data: MarkovData, *, own: dict[str, 
         splits: how many episode splits to repeat the measurement on.
         references: add the oracle (s_t as input) and actions-only rows when ``data.state`` is set.
         all_pairs: paired differences for every pair of latents, not only first - each other.
+        max_dims: a latent wider than this is replaced, for every regressor and probe, by its
+            ``max_dims`` leading principal components fitted on each split's training episodes
+            (the own-model error stays on the whole latent); None measures every latent whole.
 
     Raises:
-        UsageError: a bad model, history or split count, or fewer than 3 episodes.
+        UsageError: a bad model, history, split count or max_dims, or fewer than 3 episodes.
     """
     check_model(model)
+    check_max_dims(max_dims)
     if splits < 1:
         raise UsageError(f"--splits {splits}: need at least 1 episode split")
     ep = np.asarray(data.episodes)
@@ -278,24 +327,29 @@ def measure(latents: dict[str, np.ndarray], data: MarkovData, *, own: dict[str, 
     rows = transition_rows(ep, hs[-1])
     per_split: dict[str, list[dict[str, Statistic]]] = {n: [] for n in zs}
     split_list: list[Split] = []
+    reduced: dict[str, Reduction] = {}
     for i in range(splits):
         train_eps, test_eps = split_episodes(ep, seed + i)
         split_list.append(Split(test_eps, resample_weights(len(test_eps), seed + i)))
         fit = _Fitter(data, train_eps, test_eps, model, seed + i)
-        for name, z in zs.items():
+        for name, whole in zs.items():
+            z = whole
+            if name in encoders and max_dims is not None and whole.shape[1] > max_dims:
+                z, kept = principal_components(whole, np.isin(ep, train_eps), max_dims)
+                reduced.setdefault(name, Reduction(whole.shape[1], z.shape[1])).explained.append(kept)
             stats = _state_statistics(fit, z, rows, hs) if anchored else {}
             if name in encoders:
                 stats.update(_self_statistics(fit, z, rows, hs))
                 if anchored:
                     stats.update(_probe_statistics(fit, z))
                 if own and own.get(name) is not None:
-                    stats.update(_own_statistics(fit, z, own[name], rows))
+                    stats.update(_own_statistics(fit, whole, own[name], rows))
             per_split[name].append(stats)
     if anchored and references:  # what the latent explains of the next state beyond the actions alone
         for name in encoders:
             for base, stats in zip(per_split[ACTIONS_ONLY], per_split[name]):
                 stats["explained"] = difference([base["next_state_error"]], [stats["next_state_error"]])[0]
-    out = Measures(heldout_episodes=len(split_list[0].heldout), histories=hs, splits=splits)
+    out = Measures(heldout_episodes=len(split_list[0].heldout), histories=hs, splits=splits, reduced=reduced)
     for name, stats in per_split.items():
         out.rows[name] = {k: pooled(split_list, [s[k] for s in stats]) for k in stats[0]}
     for a, b in _pairs(encoders, all_pairs):
@@ -368,6 +422,6 @@ def state_probe(z: np.ndarray, states: dict[str, np.ndarray], episode_ids: np.nd
     return out
 
 
-__all__ = ["BOOTSTRAP", "HISTORIES", "MIN_INTERVAL_EPISODES", "MODELS", "Interval", "MarkovData", "Measures",
-           "episodes_for", "markov_gap", "markov_gap_interval", "measure", "prediction_error", "self_cmi",
-           "split_episodes", "state_probe", "transition_rows"]
+__all__ = ["BOOTSTRAP", "HISTORIES", "MAX_LATENT_DIMS", "MIN_INTERVAL_EPISODES", "MODELS", "Interval", "MarkovData",
+           "Measures", "Reduction", "episodes_for", "markov_gap", "markov_gap_interval", "measure", "prediction_error",
+           "principal_components", "self_cmi", "split_episodes", "state_probe", "transition_rows"]

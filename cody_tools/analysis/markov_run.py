@@ -18,7 +18,8 @@ from ..options import SEED, check_fields, option
 from ..palette import REFERENCE_COLOR, method_color
 from ..runs import analysis_dir, encoder_file
 from .coloring import domain_joints
-from .markov import ACTIONS_ONLY, HISTORIES, ORACLE, MarkovData, Measures, episodes_for, measure, split_episodes
+from .markov import (ACTIONS_ONLY, HISTORIES, MAX_LATENT_DIMS, ORACLE, MarkovData, Measures, episodes_for, measure,
+                     split_episodes)
 from .plots import new_figure, save_figure
 from .regress import MODELS
 from .resample import MIN_INTERVAL_EPISODES, Interval
@@ -186,13 +187,30 @@ def _measure_task(group: list[tuple[Path, EncoderSource]], cfg: MarkovConfig, re
         meta = enc.meta
         result.rows.append({"name": names[p], "checkpoint": str(p), "method": meta["method"],
                             "env_step": meta["env_step"], "latent_dim": meta["latent_dim"], **common,
-                            "metrics": _as_dicts(m.rows[names[p]])})
+                            "latent_pca": _pca_record(m, names[p]), "metrics": _as_dicts(m.rows[names[p]])})
     for ref in REFERENCES:
         result.rows.append({"name": ref, "checkpoint": None, "method": "reference", "env_step": None,
-                            "latent_dim": None, **common, "metrics": _as_dicts(m.rows[ref])})
+                            "latent_dim": None, **common, "latent_pca": None, "metrics": _as_dicts(m.rows[ref])})
     for (a, b), figures in m.paired.items():
         result.paired.append({"a": a, "b": b, **common, "metrics": _as_dicts(figures)})
-    result.warnings += _holds_nothing(m, list(names.values()))
+    result.warnings += _holds_nothing(m, list(names.values())) + _reduced_notes(m)
+
+
+def _pca_record(m: Measures, name: str) -> dict[str, Any] | None:
+    """markov.json's account of a latent measured as its principal components (None: whole)."""
+    red = m.reduced.get(name)
+    if red is None:
+        return None
+    return {"latent_dim": red.dims, "components": red.components, "fitted_on": "each split's training episodes",
+            "explained_variance": [round(v, 4) for v in red.explained], "own_model_error": "on the whole latent"}
+
+
+def _reduced_notes(m: Measures) -> list[str]:
+    """A line for each latent that was measured as its leading principal components."""
+    return [f"{name}: its {red.dims}-d latent is measured as its {red.components} leading principal components "
+            f"(PCA fitted on each split's training episodes only, keeping {100 * min(red.explained):.0f}% of "
+            f"their variance; more than {MAX_LATENT_DIMS} dimensions cost too much time for the "
+            "regressors); the own-model error uses the whole latent" for name, red in m.reduced.items()]
 
 
 def _unique_name(path: Path, enc: EncoderSource, group: list[tuple[Path, EncoderSource]]) -> str:
@@ -256,17 +274,26 @@ def _histories(rows: list[dict[str, Any]]) -> tuple[int, ...]:
 
 
 def format_table(rows: list[dict[str, Any]]) -> str:
-    """Markdown table: one row per checkpoint and reference, each figure with its 95% interval
-    and, beside them, the number of held-out episodes the intervals are over."""
+    """Markdown table: one row per checkpoint and reference, its latent's width (and the PCA it
+    was measured through, if any), each figure with its 95% interval and, beside them, the
+    number of held-out episodes the intervals are over."""
     labels = metric_labels(_histories(rows))
-    head = "| checkpoint | task | method | step | held-out episodes | " + " | ".join(labels.values()) + " |"
-    lines = [head, "|" + "---|" * (5 + len(labels))]
+    head = "| checkpoint | task | method | step | latent | held-out episodes | " + " | ".join(labels.values()) + " |"
+    lines = [head, "|" + "---|" * (6 + len(labels))]
     for r in rows:
         cells = [format_value(r["metrics"].get(k)) for k in labels]
         step = "" if r["env_step"] is None else r["env_step"]
-        lines.append(f"| {r['name']} | {r['task']} | {r['method']} | {step} | {r['heldout_episodes']} | "
-                     + " | ".join(cells) + " |")
+        lines.append(f"| {r['name']} | {r['task']} | {r['method']} | {step} | {_latent_cell(r)} | "
+                     f"{r['heldout_episodes']} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def _latent_cell(row: dict[str, Any]) -> str:
+    """'50', or '1024 -> PCA 256' for a latent measured as its principal components; '' for a reference."""
+    pca = row.get("latent_pca")
+    if pca:
+        return f"{pca['latent_dim']} -> PCA {pca['components']}"
+    return "" if row.get("latent_dim") is None else str(row["latent_dim"])
 
 
 def _verdict(m: dict[str, Any]) -> str:

@@ -59,7 +59,7 @@ def ridge_path(x: np.ndarray, y: np.ndarray, xte: np.ndarray, alphas: np.ndarray
     proj = eigvec.T @ (xc.T @ (y - ym))                         # (rank, targets)
     xv = (xte - xm) @ eigvec
     shrink = 1.0 / (np.maximum(eigval, 0.0)[None, :] + np.asarray(alphas)[:, None])   # (alphas, rank)
-    return np.einsum("nr,ar,rt->ant", xv, shrink, proj, optimize=True) + ym
+    return xv @ (shrink[:, :, None] * proj[None]) + ym    # one matrix product per penalty (einsum: 10x slower)
 
 
 def grouped_folds(groups: np.ndarray, folds: int) -> np.ndarray:

@@ -8,7 +8,7 @@ encoders applies the same weights to both.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
@@ -16,6 +16,7 @@ import numpy as np
 MIN_INTERVAL_EPISODES = 5   # fewer held-out episodes: no interval, the estimate alone
 BOOTSTRAP = 1000
 VARIANCE_FLOOR = 1e-6       # residual variances below this (in units of a target's variance) count as 0
+_CHUNK_VALUES = 2 ** 21     # covariance numbers (16 MB of float64) per chunk of bootstrap resamples
 _EPS = 1e-12
 
 
@@ -59,12 +60,14 @@ class Residuals:
     sse: np.ndarray      # (E, d) sum of squared residuals
     sum_y: np.ndarray    # (E, d) sum of targets
     sum_yy: np.ndarray   # (E, d) sum of squared targets
-    moment: np.ndarray   # (E, d, d) sum of r r^T (residual second moments)
+    moment: np.ndarray | None   # (E, d, d) sum of r r^T (residual second moments), None if not asked for
+    _logdets: dict = field(default_factory=dict, repr=False, compare=False)   # recent logdet results
 
     @classmethod
     def of(cls, y: np.ndarray, yhat: np.ndarray, rows_ep: np.ndarray, episodes: np.ndarray,
-           mean: np.ndarray, std: np.ndarray) -> "Residuals":
-        """Sum the standardised residuals (y - yhat) / std and targets (y - mean) / std per episode."""
+           mean: np.ndarray, std: np.ndarray, *, moments: bool = True) -> "Residuals":
+        """Sum the standardised residuals (y - yhat) / std and targets (y - mean) / std per episode;
+        ``moments=False`` skips the (E, d, d) second moments (then ``logdet`` is refused)."""
         ys, rs = (y - mean) / std, (y - yhat) / std
         index = np.searchsorted(episodes, rows_ep)
         if not np.array_equal(episodes[index], rows_ep):
@@ -73,8 +76,8 @@ class Residuals:
             out = np.zeros((len(episodes),) + v.shape[1:])
             np.add.at(out, index, v)
             return out
-        return cls(per_ep(np.ones(len(y))), per_ep(rs ** 2), per_ep(ys), per_ep(ys ** 2),
-                   per_ep(rs[:, :, None] * rs[:, None, :]))
+        moment = _episode_moments(rs, index, len(episodes)) if moments else None
+        return cls(per_ep(np.ones(len(y))), per_ep(rs ** 2), per_ep(ys), per_ep(ys ** 2), moment)
 
     # every figure takes episode weights w: (E,) for one resample, (B, E) for B of them
     def mse(self, w: np.ndarray) -> np.ndarray | float:
@@ -96,13 +99,47 @@ class Residuals:
         return _shaped(out, w)
 
     def logdet(self, w: np.ndarray, floor: float = VARIANCE_FLOOR) -> np.ndarray | float:
-        """log det of the residual second-moment matrix, its eigenvalues floored at ``floor``."""
-        w2 = np.atleast_2d(w)
-        if self.moment.shape[1] == 0:
-            return _shaped(np.zeros(len(w2)), w)
-        cov = np.einsum("be,eij->bij", w2, self.moment) / (w2 @ self.count)[:, None, None]
-        out = np.log(np.maximum(np.linalg.eigvalsh(cov), floor)).sum(axis=1)
-        return _shaped(out, w)
+        """log det of the residual second-moment matrix, its eigenvalues floored at ``floor``.
+
+        The resamples are taken a chunk at a time (at most ``_CHUNK_VALUES`` numbers of
+        covariance in memory, not B x d x d), and the last few weight stacks' results are kept:
+        a paired difference asks again for what the encoder's own row computed.
+        """
+        if self.moment is None:
+            raise ValueError("these residuals were summed without their second moments (moments=False)")
+        w2 = np.atleast_2d(np.asarray(w, dtype=np.float64))
+        key = (w2.shape, floor, w2.tobytes())
+        if key not in self._logdets:
+            if len(self._logdets) >= 4:
+                self._logdets.clear()
+            self._logdets[key] = self._logdet(w2, floor)
+        return _shaped(self._logdets[key].copy(), w)
+
+    def _logdet(self, w2: np.ndarray, floor: float) -> np.ndarray:
+        d = self.moment.shape[1]
+        if d == 0:
+            return np.zeros(len(w2))
+        out, flat = np.empty(len(w2)), self.moment.reshape(len(self.moment), d * d)
+        step = max(1, _CHUNK_VALUES // (d * d))
+        for i in range(0, len(w2), step):
+            w = w2[i:i + step]
+            cov = w @ flat
+            cov /= (w @ self.count)[:, None]
+            cov = cov.reshape(len(w), d, d)
+            out[i:i + step] = np.log(np.maximum(np.linalg.eigvalsh(cov), floor)).sum(axis=1)
+        return out
+
+
+def _episode_moments(rs: np.ndarray, index: np.ndarray, episodes: int) -> np.ndarray:
+    """(episodes, d, d): each episode's sum of r r^T over its rows, one matrix product per
+    episode (never a (rows, d, d) stack of outer products)."""
+    out = np.zeros((episodes, rs.shape[1], rs.shape[1]))
+    order = np.argsort(index, kind="stable")
+    bounds = np.searchsorted(index[order], np.arange(episodes + 1))
+    for e in range(episodes):
+        r = rs[order[bounds[e]:bounds[e + 1]]]
+        out[e] = r.T @ r
+    return out
 
 
 def _shaped(values: np.ndarray, w: np.ndarray) -> np.ndarray | float:
