@@ -5,11 +5,12 @@ from __future__ import annotations
 import dataclasses
 import functools
 import inspect
+import warnings
 from typing import Any, Callable, List, Optional
 
 import typer
 
-from cody_tools.errors import CheckpointError, NonFiniteLossError, UsageError, WriteFailedError
+from cody_tools.errors import CheckpointError, CheckpointWarning, NonFiniteLossError, UsageError, WriteFailedError
 from cody_tools.config import TrainConfig
 from cody_tools.options import field_default, flag_name
 
@@ -22,14 +23,26 @@ def fail(message: str, code: int = 2) -> None:
     raise typer.Exit(code)
 
 
+def _show_warning(message: Any, category: type, filename: str, lineno: int, file: Any = None,
+                  line: str | None = None, *, default: Callable) -> None:
+    """A CheckpointWarning as one line on stderr ('warning: ...'); any other warning as Python shows it."""
+    if issubclass(category, CheckpointWarning):
+        typer.secho(f"warning: {message}", err=True, fg=typer.colors.YELLOW)
+    else:
+        default(message, category, filename, lineno, file, line)
+
+
 def handle_errors(func: Callable) -> Callable:
     """Turn library errors into one-line messages: usage errors exit 2, a NaN loss or a failed
-    write (a full disk) exits 1."""
+    write (a full disk) exits 1; a CheckpointWarning (a file without a payload digest) is one
+    line on stderr."""
 
     @functools.wraps(func)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
         try:
-            return func(*args, **kwargs)
+            with warnings.catch_warnings():
+                warnings.showwarning = functools.partial(_show_warning, default=warnings.showwarning)
+                return func(*args, **kwargs)
         except USAGE_ERRORS as exc:
             fail(str(exc), 2)
         except (NonFiniteLossError, WriteFailedError) as exc:

@@ -3,18 +3,24 @@
 Each file is a dict of tensors and plain metadata written atomically with ``torch.save``
 and read with ``torch.load(..., weights_only=True)``: loading never unpickles objects.
 Each records a digest of its payload (``payload_digest``), checked when it is read; files
-written before digests existed have none and load as before.
+written before digests existed have none and load as before, with a one-line warning.
+
+A file is read once: its bytes are hashed (``LoadedEncoder.digest``, ``LoadedPolicy.digest``:
+what caches are keyed by) and loaded from memory, so the digest is always that of the weights
+loaded, even while ``cody train`` replaces the file at each evaluation.
 """
 
 from __future__ import annotations
 
 import hashlib
+import io
 import json
 import os
+import warnings
 import zipfile
 import zlib
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
@@ -22,8 +28,8 @@ import numpy as np
 import torch
 from torch import nn
 
-from .errors import CheckpointError
-from .fileio import atomic_write_files
+from .errors import CheckpointError, CheckpointWarning
+from .fileio import atomic_write_files, bytes_digest
 from .networks import ActionEncoder, Actor, PixelEncoder, TransitionModel, make_encoder
 
 FORMAT_VERSION = 1
@@ -102,19 +108,24 @@ def atomic_save(obj: Any, path: str | os.PathLike) -> None:
 
 
 # reading
-def _load_failure_message(path: Path, exc: Exception) -> str:
+def _load_failure_message(path: Path, exc: Exception, raw: bytes | None = None) -> str:
     """One line for a torch.load failure: pickled objects refused (naming the global they
-    need), a truncated archive, or a file that is not a checkpoint at all."""
+    need), a truncated archive, or a file that is not a checkpoint at all. ``raw``: the bytes
+    torch read (None: it read ``path`` itself)."""
     lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
     for ln in lines:
         if "Unsupported global" in ln:
             return (f"{path}: refused to load: the file holds pickled Python objects, which "
                     f"cody_tools never unpickles ({ln[:160]})")
-    with path.open("rb") as f:
-        zip_start = f.read(4) == b"PK\x03\x04"
-    size = path.stat().st_size
+    if raw is None:
+        with path.open("rb") as f:
+            head = f.read(4)
+        size, complete = path.stat().st_size, zipfile.is_zipfile(path)
+    else:
+        head, size, complete = raw[:4], len(raw), zipfile.is_zipfile(io.BytesIO(raw))
+    zip_start = head == b"PK\x03\x04"
     what = "not a cody_tools checkpoint, or a damaged one"
-    if zip_start and not zipfile.is_zipfile(path):
+    if zip_start and not complete:
         return (f"{path}: {what}: truncated ({size} bytes, and no complete archive directory at its end: "
                 "a write that did not finish, or a partial copy)")
     if zip_start:
@@ -124,10 +135,26 @@ def _load_failure_message(path: Path, exc: Exception) -> str:
             "torch.save file)")
 
 
+_UNSEALED_WARNED: set[str] = set()  # files whose missing digest this process has warned of
+
+
+def _warn_unsealed(path: Path) -> None:
+    """Say once per file that it records no payload digest (a CheckpointWarning)."""
+    key = str(path.resolve())
+    if key in _UNSEALED_WARNED:
+        return
+    _UNSEALED_WARNED.add(key)
+    warnings.warn(CheckpointWarning(
+        f"{path}: records no payload digest (written before cody_tools recorded them), so a damaged byte "
+        "in it would go unnoticed; `python scripts/seal_checkpoints.py FOLDER` records one"), stacklevel=2)
+
+
 def _check_digest(path: Path, data: dict[str, Any]) -> None:
-    """Refuse a payload whose digest differs from the one recorded (none recorded: an older file)."""
+    """Refuse a payload whose digest differs from the one recorded (none recorded: an older
+    file, loaded with a warning)."""
     recorded = data.get(DIGEST_KEY)
     if recorded is None:
+        _warn_unsealed(path)
         return
     actual = payload_digest(data)
     if actual != recorded:
@@ -141,7 +168,8 @@ def read_checkpoint(path: str | os.PathLike, expected_format: str | None, mmap: 
     """Load a cody checkpoint safely and check its format name, version and payload digest.
 
     With ``mmap`` the tensors map the file instead of being read into memory (snapshots: the
-    replay is copied from the file into the ring without a second copy in RAM). An
+    replay is copied from the file into the ring without a second copy in RAM); without, the
+    file is read once and loaded from memory (``read_checkpoint_bytes``). An
     ``expected_format`` of None accepts any cody checkpoint (``checkpoint_format``). With
     ``verify`` False the digest is not checked (reading only a file's metadata).
 
@@ -150,13 +178,46 @@ def read_checkpoint(path: str | os.PathLike, expected_format: str | None, mmap: 
             a newer format version, a file that holds pickled objects, or a damaged file
             (truncated, or its payload not the one its digest records).
     """
+    if not mmap:
+        return read_checkpoint_bytes(path, expected_format, verify)[0]
     path = Path(path)
     if not path.is_file():
         raise CheckpointError(f"{path}: no such checkpoint file")
     try:
-        data = torch.load(path, map_location="cpu", weights_only=True, mmap=mmap)
+        data = torch.load(path, map_location="cpu", weights_only=True, mmap=True)
     except Exception as exc:  # the safe unpickler refuses anything but tensors and plain data
         raise CheckpointError(_load_failure_message(path, exc)) from None
+    return _checked(path, data, expected_format, verify)
+
+
+def read_checkpoint_bytes(path: str | os.PathLike, expected_format: str | None,
+                          verify: bool = True) -> tuple[dict, str]:
+    """``read_checkpoint`` of the file's bytes, read once: the payload and the SHA-256 of those bytes.
+
+    The digest is ``fileio.file_digest`` of the file that was loaded, even if another process
+    replaces the file meanwhile (``cody train`` does at every evaluation).
+
+    Raises:
+        CheckpointError: see ``read_checkpoint``.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise CheckpointError(f"{path}: no such checkpoint file")
+    try:
+        raw = path.read_bytes()
+    except FileNotFoundError:  # removed since
+        raise CheckpointError(f"{path}: no such checkpoint file") from None
+    except OSError as exc:
+        raise CheckpointError(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    try:
+        data = torch.load(io.BytesIO(raw), map_location="cpu", weights_only=True)
+    except Exception as exc:  # the safe unpickler refuses anything but tensors and plain data
+        raise CheckpointError(_load_failure_message(path, exc, raw)) from None
+    return _checked(path, data, expected_format, verify), bytes_digest(raw)
+
+
+def _checked(path: Path, data: Any, expected_format: str | None, verify: bool) -> dict:
+    """``data`` once its format name, version and (with ``verify``) payload digest are checked."""
     if not isinstance(data, dict) or "format" not in data:
         raise CheckpointError(f"{path}: not a cody_tools checkpoint (no 'format' field)")
     if expected_format is not None and data["format"] != expected_format:
@@ -307,11 +368,17 @@ class LoadedEncoder:
         encoder: the network, in eval mode.
         meta: every metadata field of the file (task, method, env_step, obs_shape, config, ...).
         device: where the encoder lives.
+        path: the file it was loaded from (None: built in memory).
+        digest: SHA-256 of the bytes it was loaded from (None: built in memory).
+        extras: the further state dicts the file holds (the dynamics model's: ``load_dynamics``).
     """
 
     encoder: nn.Module
     meta: dict[str, Any]
     device: torch.device
+    path: Path | None = None
+    digest: str | None = None
+    extras: dict[str, dict[str, torch.Tensor]] = field(default_factory=dict, repr=False)
 
     @torch.no_grad()
     def encode(self, obs: np.ndarray | torch.Tensor, batch_size: int = 256) -> np.ndarray:
@@ -329,12 +396,12 @@ class LoadedEncoder:
 
 
 def load_encoder(path: str | os.PathLike, device: str | torch.device = "cpu") -> LoadedEncoder:
-    """Load encoder.pt safely (``weights_only=True``).
+    """Load encoder.pt safely (``weights_only=True``), from its bytes read once (``read_checkpoint_bytes``).
 
     Raises:
         CheckpointError: see ``read_checkpoint``.
     """
-    data = read_checkpoint(path, ENCODER_FORMAT)
+    data, digest = read_checkpoint_bytes(path, ENCODER_FORMAT)
     try:
         with _own_rng():
             encoder = build_encoder(data["arch"])
@@ -343,17 +410,25 @@ def load_encoder(path: str | os.PathLike, device: str | torch.device = "cpu") ->
     load_weights(encoder, data.get("encoder"), Path(path), "encoder")
     dev = torch.device(device)
     meta = {k: v for k, v in data.items() if k not in ("encoder", "extras")}
-    meta["extras"] = sorted(data.get("extras", {}))
-    return LoadedEncoder(encoder.to(dev).eval(), meta, dev)
+    extras = data.get("extras", {})
+    meta["extras"] = sorted(extras)
+    return LoadedEncoder(encoder.to(dev).eval(), meta, dev, Path(path), digest, dict(extras))
 
 
-def load_dynamics(path: str | os.PathLike, device: str | torch.device = "cpu") -> tuple[nn.Module, nn.Module] | None:
+def load_dynamics(path: str | os.PathLike | LoadedEncoder,
+                  device: str | torch.device = "cpu") -> tuple[nn.Module, nn.Module] | None:
     """The action encoder and transition model stored in encoder.pt's extras, or None.
+
+    ``path``: encoder.pt, or an encoder already loaded from it (its extras: the same file's,
+    not read again).
 
     Returns (psi, g) in eval mode: ``g(z, psi(a))`` predicts the next latent.
     """
-    data = read_checkpoint(path, ENCODER_FORMAT)
-    extras = data.get("extras", {})
+    if isinstance(path, LoadedEncoder):
+        data, extras, path = path.meta, path.extras, path.path
+    else:
+        data = read_checkpoint(path, ENCODER_FORMAT)
+        extras = data.get("extras", {})
     if "transition" not in extras or "action_encoder" not in extras:
         return None
     cfg = data["config"]
@@ -362,8 +437,9 @@ def load_dynamics(path: str | os.PathLike, device: str | torch.device = "cpu") -
                             cfg["dynamics_layernorm"])
         g = TransitionModel(data["latent_dim"], cfg["action_embed_dim"], cfg["transition_hidden_dim"],
                             cfg["dynamics_layernorm"])
-    load_weights(psi, extras["action_encoder"], Path(path), "action_encoder")
-    load_weights(g, extras["transition"], Path(path), "transition")
+    where = Path(path if path is not None else "(an encoder in memory)")
+    load_weights(psi, extras["action_encoder"], where, "action_encoder")
+    load_weights(g, extras["transition"], where, "transition")
     return psi.to(device).eval(), g.to(device).eval()
 
 
@@ -392,12 +468,16 @@ def save_policy(path: str | os.PathLike, encoder: nn.Module, actor: Actor, meta:
 
 @dataclass
 class LoadedPolicy:
-    """A trained policy: ``act`` maps one stacked observation to an action in [-1, 1]."""
+    """A trained policy: ``act`` maps one stacked observation to an action in [-1, 1].
+
+    ``digest``: SHA-256 of the bytes of policy.pt it was loaded from (None: built in memory).
+    """
 
     encoder: nn.Module
     actor: Actor
     meta: dict[str, Any]
     device: torch.device
+    digest: str | None = None
 
     @torch.no_grad()
     def act(self, obs: np.ndarray, deterministic: bool = True) -> np.ndarray:
@@ -414,9 +494,10 @@ def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu",
     """Load policy.pt safely. Raises CheckpointError like ``load_encoder``.
 
     ``referenced(arch, path)`` builds an encoder the file names instead of holding
-    (``cody_tools.encoders.load_policy`` passes the one that opens and checks it).
+    (``cody_tools.encoders.load_policy`` passes the one that opens and checks it). The file
+    is read once, like ``load_encoder``'s.
     """
-    data = read_checkpoint(path, POLICY_FORMAT)
+    data, digest = read_checkpoint_bytes(path, POLICY_FORMAT)
     arch = data.get("arch", {})
     if arch.get("type") not in STORED_TYPES and referenced is None:
         raise CheckpointError(f"{path}: its encoder lives in another file ({arch.get('sidecar', arch.get('type'))}); "
@@ -435,7 +516,7 @@ def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu",
     load_weights(actor, data.get("actor"), Path(path), "actor")
     dev = torch.device(device)
     meta = {k: v for k, v in data.items() if k not in ("encoder", "actor")}
-    return LoadedPolicy(encoder.to(dev).eval(), actor.to(dev).eval(), meta, dev)
+    return LoadedPolicy(encoder.to(dev).eval(), actor.to(dev).eval(), meta, dev, digest)
 
 
 # snapshot

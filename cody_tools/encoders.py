@@ -35,7 +35,6 @@ from .checkpoints import (ENCODER_FORMAT, POLICY_FORMAT, SNAPSHOT_FORMAT, Loaded
 from .checkpoints import load_policy as _load_policy
 from .envs import CODY_CAMERA, ObservationSpec
 from .errors import CheckpointError, UsageError
-from .fileio import file_digest
 from .runs import encoder_file
 
 
@@ -115,9 +114,10 @@ class CodySource:
 
     @cached_property
     def digest(self) -> str:
-        """The file's digest (or, for an encoder loaded without one, its weights')."""
-        if self.path is not None:
-            return file_digest(self.path)
+        """The digest of the file's bytes its weights were loaded from (``LoadedEncoder.digest``),
+        or, for an encoder built without a file, of its weights."""
+        if self.loaded.digest is not None:
+            return self.loaded.digest
         h = hashlib.sha256()
         for key, value in sorted(self.encoder.state_dict().items()):
             h.update(key.encode())
@@ -133,7 +133,7 @@ class CodySource:
         return self.encoder.eval()
 
     def dynamics(self) -> tuple[nn.Module, nn.Module] | None:
-        return None if self.path is None else load_dynamics(self.path, self.device)
+        return load_dynamics(self.loaded, self.device)  # the extras of the bytes the encoder came from
 
     def describe(self) -> list[tuple[str, str]]:
         if self.path is None:

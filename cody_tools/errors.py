@@ -15,6 +15,10 @@ class CheckpointError(ValueError):
     """A file is missing, is not a cody checkpoint, is too new, or holds pickled objects."""
 
 
+class CheckpointWarning(UserWarning):
+    """A file that loads but cannot be fully checked (one written before payload digests existed)."""
+
+
 class NonFiniteLossError(RuntimeError):
     """A training loss became NaN or infinite."""
 

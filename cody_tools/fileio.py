@@ -1,8 +1,10 @@
-"""The one place that writes files atomically: a temporary file in the same folder, then rename."""
+"""The one place that writes files atomically (a temporary file in the same folder, then rename),
+hashes files, and reads JSON files with one-line errors."""
 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import shutil
 import tempfile
@@ -49,6 +51,45 @@ def file_digest(path: str | os.PathLike) -> str:
         for chunk in iter(lambda: f.read(1 << 20), b""):
             h.update(chunk)
     return h.hexdigest()
+
+
+def bytes_digest(data: bytes) -> str:
+    """SHA-256 of ``data``, hex: ``file_digest`` of a file holding those bytes."""
+    return hashlib.sha256(data).hexdigest()
+
+
+# reading JSON files --------------------------------------------------------------------------------
+def parse_json_object(path: str | os.PathLike, raw: bytes, error: type[Exception]) -> dict[str, Any]:
+    """The JSON object in ``raw`` (the bytes of ``path``).
+
+    Raises:
+        error: one line naming ``path`` and what is wrong: empty, not UTF-8 text, not valid JSON
+            (where the parser stopped), or JSON that is not an object of fields.
+    """
+    if not raw.strip():
+        raise error(f"{path}: is empty ({len(raw)} bytes), expected a JSON object (a write that did not finish?)")
+    try:
+        data = json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise error(f"{path}: is not UTF-8 text (byte {exc.start}), expected a JSON object") from None
+    except json.JSONDecodeError as exc:
+        raise error(f"{path}: is not valid JSON ({exc.msg} at line {exc.lineno}, column {exc.colno})") from None
+    if not isinstance(data, dict):
+        raise error(f"{path}: holds a JSON {type(data).__name__}, expected an object of fields")
+    return data
+
+
+def read_json_object(path: str | os.PathLike, error: type[Exception]) -> dict[str, Any]:
+    """The JSON object in the file ``path`` (see ``parse_json_object``).
+
+    Raises:
+        error: the file cannot be read, or see ``parse_json_object``.
+    """
+    try:
+        raw = Path(path).read_bytes()
+    except OSError as exc:
+        raise error(f"{path}: cannot be read ({exc.strerror or exc})") from None
+    return parse_json_object(path, raw, error)
 
 
 # writing a group of files all or nothing ------------------------------------------------------------

@@ -1,4 +1,5 @@
-"""Damaged checkpoints and snapshots are refused in one line; old files without a digest still load.
+"""Damaged checkpoints and snapshots are refused in one line; old files without a digest still load,
+with a one-line warning.
 
 Every file is a real one written by a tiny training run (``smoke_run``), copied, then damaged
 the way disks and copies damage files: cut short, a byte flipped, rewritten with a tensor of
@@ -21,15 +22,11 @@ from cody_tools import CheckpointError, load_encoder, load_policy, train
 from cody_tools.checkpoints import (DIGEST_KEY, FORMAT_VERSION, load_snapshot, payload_digest,
                                     read_checkpoint)
 from cody_tools.encoders import describe_cody_file
+from cody_tools.errors import CheckpointWarning
 from helpers import save_edited, tiny_config
 
 pytestmark = pytest.mark.usefixtures("one_thread")
 LOADERS = {"encoder.pt": load_encoder, "policy.pt": load_policy, "snapshot.pt": load_snapshot}
-# the agents shipped in checkpoints/ (docs/checkpoints.md), written before digests existed
-SHIPPED = [Path(__file__).resolve().parent.parent / "checkpoints" / name / file
-           for name in ("cartpole-balance-cody", "cartpole-balance-pixel-sac", "cartpole-balance-rad",
-                        "walker-walk-cody")
-           for file in ("encoder.pt", "policy.pt")]
 
 
 def refused(path: Path, *needles: str) -> str:
@@ -181,14 +178,46 @@ def test_the_cli_says_what_is_wrong_in_one_line(smoke_run, tmp_path):
     one_line_error(result, str(path), "truncated (5000 bytes")
 
 
-def test_shipped_checkpoints_have_no_digest_and_still_load():
-    for path in SHIPPED:
-        before = hashlib.sha256(path.read_bytes()).hexdigest()
-        assert DIGEST_KEY not in raw(path), f"{path} was rewritten"
-        loaded = LOADERS[path.name](path)
-        assert loaded.meta["format_version"] == 1 and DIGEST_KEY not in loaded.meta
+def unsealed_copy(run: Path, name: str, tmp_path: Path) -> Path:
+    """A copy of ``run``'s file as written before digests existed: the same payload, no digest."""
+    path = copy_of(run, name, tmp_path)
+    torch.save({k: v for k, v in raw(run / name).items() if k != DIGEST_KEY}, path)
+    return path
+
+
+@pytest.mark.parametrize("name", ["encoder.pt", "policy.pt"])
+def test_a_file_without_a_digest_loads_and_says_so_once(smoke_run, tmp_path, name):
+    path = unsealed_copy(smoke_run, name, tmp_path)
+    before = hashlib.sha256(path.read_bytes()).hexdigest()
+    with pytest.warns(CheckpointWarning) as caught:
+        loaded = LOADERS[name](path)
+        LOADERS[name](path)  # once per file, however often it is read
         assert describe_cody_file(path)
-        assert hashlib.sha256(path.read_bytes()).hexdigest() == before, f"loading {path} changed it"
+    assert len(caught) == 1, [str(w.message) for w in caught]
+    msg = str(caught[0].message)
+    assert "\n" not in msg and msg.startswith(f"{path}: records no payload digest"), msg
+    assert loaded.meta["format_version"] == 1 and DIGEST_KEY not in loaded.meta
+    assert hashlib.sha256(path.read_bytes()).hexdigest() == before, f"loading {path} changed it"
+    # a second old file gets its own warning
+    (tmp_path / "other").mkdir()
+    other = unsealed_copy(smoke_run, name, tmp_path / "other")
+    with pytest.warns(CheckpointWarning, match=str(other)):
+        LOADERS[name](other)
+
+
+def test_the_cli_loads_a_file_without_a_digest_with_one_warning_line(smoke_run, tmp_path):
+    from typer.testing import CliRunner
+
+    from cli import main as cli_main
+
+    path = unsealed_copy(smoke_run, "encoder.pt", tmp_path)
+    result = CliRunner().invoke(cli_main.app, ["inspect", str(path)])
+    assert result.exit_code == 0, result.output
+    warned = [ln for ln in result.output.splitlines() if "payload digest" in ln]
+    assert warned == [f"warning: {path}: records no payload digest (written before cody_tools recorded them), "
+                      "so a damaged byte in it would go unnoticed; `python scripts/seal_checkpoints.py FOLDER` "
+                      "records one"], result.output
+    assert "Traceback" not in result.output and "cody encoder checkpoint" in result.output
 
 
 @pytest.mark.slow
@@ -199,6 +228,7 @@ def test_a_snapshot_without_a_digest_still_resumes(tmp_path):
     train(cfg, run)
     data = raw(run / "snapshot.pt")
     torch.save({k: v for k, v in data.items() if k != DIGEST_KEY}, run / "snapshot.pt")
-    result = train(replace(cfg, steps=160), run, resume=True)
+    with pytest.warns(CheckpointWarning, match="snapshot.pt: records no payload digest"):
+        result = train(replace(cfg, steps=160), run, resume=True)
     assert result.env_step == 160
     assert raw(run / "snapshot.pt")[DIGEST_KEY] == payload_digest(raw(run / "snapshot.pt"))

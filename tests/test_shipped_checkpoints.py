@@ -1,23 +1,30 @@
-"""The trained checkpoints shipped in checkpoints/ (docs/checkpoints.md): loadable, consistent, working."""
+"""The trained checkpoints shipped in checkpoints/ (docs/checkpoints.md): loadable, consistent, working,
+and sealed with their payload digests without a weight changed."""
 
 from __future__ import annotations
 
 import csv
+import hashlib
+import importlib.util
 import json
+import shutil
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from cody_tools.checkpoints import load_dynamics, load_encoder, load_policy
+from cody_tools.checkpoints import DIGEST_KEY, load_dynamics, load_encoder, load_policy, payload_digest
 from cody_tools.config import config_from_dict, make_config
 from cody_tools.envs import make_env
 from cody_tools.episodes import run_episode
 from cody_tools.envs import TASKS
 from cody_tools.methods import METHODS
+from cody_tools.errors import CheckpointError
 from cody_tools.evaluate import EvaluateConfig, policy_returns
 from cody_tools.runs import parse_run_name
+from helpers import one_line_error
+from shipped_reference import load_reference, outputs
 
 ROOT = Path(__file__).resolve().parent.parent / "checkpoints"
 SHIPPED = {"cartpole-balance-cody": "cody", "cartpole-balance-pixel-sac": "pixel-sac",
@@ -116,3 +123,87 @@ def test_every_shipped_folder_is_checked_here():
     found = {p.name for p in ROOT.iterdir() if p.is_dir() and (p / "config.json").is_file()
              and parse_run_name(p.name, TASKS, METHODS) and not p.name[-1].isdigit()}
     assert found == set(SHIPPED)
+
+
+# sealed with their digests (#37), weights unchanged -------------------------------------------------
+def _raw(path: Path) -> dict:
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
+@pytest.fixture(scope="module")
+def reference() -> dict:
+    """tests/data/shipped_outputs.json: the files' payloads and outputs before they were sealed."""
+    return load_reference()
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_files_are_sealed_and_hold_the_payloads_they_held_before(name, reference):
+    for file in ("encoder.pt", "policy.pt"):
+        data = _raw(ROOT / name / file)
+        assert data[DIGEST_KEY] == payload_digest(data), f"{name}/{file}: not sealed, or sealed wrong"
+        # the digest covers every tensor's bytes and every other value: equal to the unsealed file's
+        assert payload_digest(data) == reference["checkpoints"][name]["files"][file]["payload_digest"], file
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_shipped_checkpoints_compute_what_they_computed_before_sealing(name, reference):
+    """Latents, deterministic actions and CoDy's predicted next latents of the recorded inputs,
+    bit for bit where the kernels are the reference's (same torch, same CPU capability)."""
+    now = outputs(ROOT / name)
+    recorded = reference["checkpoints"][name]["outputs"]
+    assert sorted(now) == sorted(recorded)
+    same_kernels = (reference["torch"], reference["cpu_capability"]) == \
+        (torch.__version__, torch.backends.cpu.get_cpu_capability())
+    for key, value in now.items():
+        if same_kernels:
+            np.testing.assert_array_equal(value, recorded[key], err_msg=f"{name}: {key}")
+        else:  # other kernels round float32 sums in another order; the payload test is exact anyway
+            np.testing.assert_allclose(value, recorded[key], rtol=1e-5, atol=1e-6, err_msg=f"{name}: {key}")
+
+
+@pytest.mark.parametrize("name", SHIPPED)
+def test_a_byte_flipped_at_three_quarters_of_a_shipped_file_is_refused(name, tmp_path):
+    from typer.testing import CliRunner
+
+    from cody_cli.main import app
+
+    for file, load in (("encoder.pt", load_encoder), ("policy.pt", load_policy)):
+        damaged = bytearray((ROOT / name / file).read_bytes())
+        damaged[len(damaged) * 3 // 4] ^= 0x10
+        path = tmp_path / file
+        path.write_bytes(bytes(damaged))
+        with pytest.raises(CheckpointError) as err:
+            load(path)
+        msg = str(err.value)
+        assert "\n" not in msg and msg.startswith(f"{path}: damaged"), msg
+        one_line_error(CliRunner().invoke(app, ["inspect", str(path)]), str(path), "damaged")
+
+
+def _seal_script():
+    spec = importlib.util.spec_from_file_location("seal_checkpoints", ROOT.parent / "scripts" / "seal_checkpoints.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_the_seal_script_seals_an_old_file_once_and_refuses_a_damaged_one(tmp_path):
+    seal = _seal_script().seal
+    sealed = Path(shutil.copy(ROOT / "cartpole-balance-rad" / "encoder.pt", tmp_path / "encoder.pt"))
+    before = hashlib.sha256(sealed.read_bytes()).hexdigest()
+    assert seal(sealed) == "already sealed, unchanged"
+    assert hashlib.sha256(sealed.read_bytes()).hexdigest() == before
+    # a file as written before digests existed: sealed with the same payload, then left alone
+    data = _raw(sealed)
+    old = tmp_path / "old" / "encoder.pt"
+    old.parent.mkdir()
+    torch.save({k: v for k, v in data.items() if k != DIGEST_KEY}, old)
+    assert seal(old).startswith("sealed")
+    assert payload_digest(_raw(old)) == payload_digest(data) and _raw(old)[DIGEST_KEY] == data[DIGEST_KEY]
+    after = hashlib.sha256(old.read_bytes()).hexdigest()
+    assert seal(old) == "already sealed, unchanged" and hashlib.sha256(old.read_bytes()).hexdigest() == after
+    # a sealed file damaged since is not sealed again (that would hide the damage)
+    damaged = bytearray(sealed.read_bytes())
+    damaged[len(damaged) * 3 // 4] ^= 0x10
+    sealed.write_bytes(bytes(damaged))
+    with pytest.raises(CheckpointError, match="damaged"):
+        seal(sealed)
