@@ -1,8 +1,11 @@
-"""Rollouts collected in worker processes are bit-identical to those collected in one process."""
+"""Rollouts collected in worker processes are bit-identical to those collected in one process, and
+are of the files the parent opened: a file replaced since is refused, never mixed."""
 
 from __future__ import annotations
 
+import hashlib
 import os
+import warnings
 from dataclasses import fields
 from pathlib import Path
 
@@ -14,10 +17,11 @@ from typer.testing import CliRunner
 from cody_cli.main import app
 from cody_tools.analysis.rollouts import (Rollouts, cache_path, collect, default_workers, encode_rollouts,
                                          episode_seeds)
-from cody_tools.errors import UsageError
+from cody_tools.checkpoints import load_policy
+from cody_tools.errors import CheckpointError, UsageError
 from cody_tools.encoders import open_encoder
 from cody_tools.viewer import BrowseConfig
-from helpers import one_line_error, run_copy
+from helpers import one_line_error, run_copy, save_edited
 
 SHIPPED = Path(__file__).resolve().parent.parent / "checkpoints" / "cartpole-balance-cody"
 SEED = 7
@@ -113,12 +117,99 @@ def test_a_worker_renders_on_one_thread_unless_told_otherwise(run, monkeypatch):
 
     monkeypatch.delenv("LP_NUM_THREADS", raising=False)
     monkeypatch.setattr(rollouts, "_WORKER", {})
+    digest = open_encoder(run / "encoder.pt").digest
     threads = torch.get_num_threads()  # the initializer sets torch's threads as a worker's
     try:
-        rollouts._init_worker(run / "encoder.pt", None)
-        assert os.environ["LP_NUM_THREADS"] == "1"
-        monkeypatch.setenv("LP_NUM_THREADS", "3")
-        rollouts._init_worker(run / "encoder.pt", None)
+        with warnings.catch_warnings():  # the initializer silences warnings the parent gave
+            rollouts._init_worker(run / "encoder.pt", None, digest, None)
+            assert os.environ["LP_NUM_THREADS"] == "1" and "error" not in rollouts._WORKER
+            monkeypatch.setenv("LP_NUM_THREADS", "3")
+            rollouts._init_worker(run / "encoder.pt", None, digest, None)
         assert os.environ["LP_NUM_THREADS"] == "3"  # the user's choice stands
     finally:
         torch.set_num_threads(threads)
+
+
+# files replaced while they are used (cody train rewrites encoder.pt and policy.pt at each evaluation)
+def replace_with_another_version(path: Path) -> None:
+    """Write another version of a run's encoder.pt or policy.pt over it by rename, as training does:
+    the same file with the first weight of its encoder (and transition model) or actor shifted,
+    sealed as a writer seals it."""
+    data = torch.load(path, map_location="cpu", weights_only=True)
+    if path.name == "encoder.pt":
+        shifted = [data["encoder"], data["extras"]["transition"]]
+    else:
+        shifted = [data["actor"]]
+    for weights in shifted:
+        key = next(k for k, v in weights.items() if v.is_floating_point())
+        weights[key] = weights[key] + 0.5
+    tmp = path.with_name(f".{path.name}.new")
+    save_edited(data, tmp)
+    os.replace(tmp, path)
+
+
+def sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def test_the_cache_key_is_the_digest_of_the_bytes_that_were_loaded(smoke_run, tmp_path):
+    run = run_copy(smoke_run, tmp_path / "run")
+    first_encoder, first_policy = sha256(run / "encoder.pt"), sha256(run / "policy.pt")
+    source, policy = open_encoder(run), load_policy(run / "policy.pt")
+    transition = torch.load(run / "encoder.pt", map_location="cpu", weights_only=True)["extras"]["transition"]
+    assert (source.digest, policy.digest) == (first_encoder, first_policy)
+    key = cache_path(source, policy, 2, SEED)
+    assert key == cache_path(run / "encoder.pt", run / "policy.pt", 2, SEED)
+    replace_with_another_version(run / "encoder.pt")
+    replace_with_another_version(run / "policy.pt")
+    # what was opened keeps the key of what it loaded; opened again, the new files have their own
+    assert (source.digest, policy.digest) == (first_encoder, first_policy)
+    assert cache_path(source, policy, 2, SEED) == key
+    assert open_encoder(run).digest == sha256(run / "encoder.pt") != first_encoder
+    assert cache_path(run / "encoder.pt", run / "policy.pt", 2, SEED) != key
+    # and the dynamics model is the one of the bytes the encoder came from, not the file's now
+    psi, g = source.dynamics()
+    assert all(torch.equal(v, transition[k]) for k, v in g.state_dict().items())
+    assert not all(torch.equal(v, open_encoder(run).dynamics()[1].state_dict()[k]) for k, v in g.state_dict().items())
+
+
+def test_a_worker_refuses_a_file_other_than_the_one_opened(run, monkeypatch):
+    from cody_tools.analysis import rollouts
+
+    monkeypatch.setattr(rollouts, "_WORKER", {})
+    threads = torch.get_num_threads()
+    try:
+        with warnings.catch_warnings():
+            rollouts._init_worker(run / "encoder.pt", None, "0" * 64, None)
+    finally:
+        torch.set_num_threads(threads)
+    with pytest.raises(CheckpointError) as err:
+        rollouts._worker_episode(SEED, 0)
+    msg = str(err.value)
+    assert "\n" not in msg and msg.startswith(f"{run / 'encoder.pt'}: changed while the rollouts were collected")
+
+
+@pytest.mark.slow
+def test_files_replaced_after_the_parent_opened_them_are_refused_by_the_workers(smoke_run, tmp_path, monkeypatch):
+    """The replacement is real: a new file renamed over the old one after collect opened both and
+    before its worker processes start; they find another version and say so, nothing is cached."""
+    from cody_tools.analysis import rollouts
+
+    run = run_copy(smoke_run, tmp_path / "run")
+    start_workers = rollouts._run_in_workers
+    for name in ("encoder.pt", "policy.pt"):
+        def replaced_first(*args, name=name):
+            replace_with_another_version(run / name)
+            return start_workers(*args)
+
+        monkeypatch.setattr(rollouts, "_run_in_workers", replaced_first)
+        with pytest.raises(CheckpointError) as err:
+            collect(run, episodes=2, seed=SEED, policy="trained", show_progress=False, workers=2)
+        msg = str(err.value)
+        assert "\n" not in msg and msg.startswith(f"{run / name}: changed while the rollouts were collected"), msg
+        assert not list((run / "analysis" / "cache").glob("*.npz"))
+    # opened again, the workers roll out the versions now on disk, as one process does
+    monkeypatch.setattr(rollouts, "_run_in_workers", start_workers)
+    parallel = collect(run, episodes=2, seed=SEED, policy="trained", show_progress=False, workers=2, use_cache=False)
+    assert_same(parallel, collect(run, episodes=2, seed=SEED, policy="trained", show_progress=False, workers=1,
+                                  use_cache=False))

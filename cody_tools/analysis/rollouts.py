@@ -6,6 +6,7 @@ import hashlib
 import io
 import multiprocessing
 import os
+import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from concurrent.futures.process import BrokenProcessPool
 from contextlib import contextmanager
@@ -16,11 +17,11 @@ from typing import Any, Callable, Iterator
 import numpy as np
 import torch
 
-from ..checkpoints import LoadedEncoder
+from ..checkpoints import LoadedEncoder, LoadedPolicy
 from ..encoders import EncoderSource, as_source, load_policy, open_encoder, require_pixels, require_renderable
 from ..encoders import rollout_source as _rollout_index
 from ..envs import DMCEnv, env_for_checkpoint
-from ..errors import UsageError
+from ..errors import CheckpointError, CheckpointWarning, UsageError
 from ..fileio import atomic_write_bytes, file_digest
 from ..progress import StepProgress
 from ..runs import POLICY, encoder_file, policy_file, rollout_cache_dir
@@ -149,15 +150,18 @@ def rollout_source(paths: list[Path], sources: list[EncoderSource] | None = None
     return paths[_rollout_index(sources)]
 
 
-def cache_path(encoder: Path | EncoderSource, policy: Path | None, episodes: int, seed: int) -> Path:
-    """Where the rollouts of this encoder (a source or its path), policy (None: random), episode
-    count and seed are cached: keyed by the source's digest, beside the file that names it."""
+def cache_path(encoder: Path | EncoderSource, policy: Path | LoadedPolicy | None, episodes: int, seed: int) -> Path:
+    """Where the rollouts of this encoder (a source or its path), policy (a policy.pt or the
+    policy loaded from it; None: random), episode count and seed are cached: keyed by the
+    digests of the bytes they were loaded from, beside the file that names the encoder."""
     source = encoder if isinstance(encoder, EncoderSource) else open_encoder(encoder)
     encoder_path = source.path
     key = source.digest
     name = "random" if policy is None else "trained"
     if policy is not None:
-        key += file_digest(policy)
+        if isinstance(policy, LoadedPolicy) and policy.digest is None:
+            raise UsageError("a policy built in memory has no file digest to key a rollout cache by")
+        key += policy.digest if isinstance(policy, LoadedPolicy) else file_digest(policy)
     digest = hashlib.sha256(f"{key}-{name}-{episodes}-{seed}-v{CACHE_VERSION}".encode()).hexdigest()[:16]
     return rollout_cache_dir(encoder_path) / f"rollouts-{name}-{episodes}ep-seed{seed}-{digest}.npz"
 
@@ -197,15 +201,20 @@ def _torch_threads(n: int) -> Iterator[None]:
         torch.set_num_threads(old)
 
 
-def _load_actor(policy: Path | None, enc: EncoderSource, path: Path) -> Act | None:
-    """The deterministic actions of ``policy`` (None: random actions), checked to fit the encoder's task."""
+def _load_fitting_policy(policy: Path | None, enc: EncoderSource, path: Path) -> LoadedPolicy | None:
+    """``policy`` loaded (None: random actions), checked to fit the encoder's task."""
     if policy is None:
         return None
     pol = load_policy(policy)
     if pol.meta["task"] != enc.meta["task"] or tuple(pol.meta["obs_shape"]) != tuple(enc.meta["obs_shape"]):
         raise UsageError(f"policy {policy} acts on {pol.meta['task']} {tuple(pol.meta['obs_shape'])}, "
                          f"the encoder {path} sees {enc.meta['task']} {tuple(enc.meta['obs_shape'])}")
-    return lambda obs: pol.act(obs, deterministic=True)
+    return pol
+
+
+def _actions(pol: LoadedPolicy | None) -> Act | None:
+    """The deterministic actions of a loaded policy (None: random actions)."""
+    return None if pol is None else (lambda obs: pol.act(obs, deterministic=True))
 
 
 def _rollout_env(enc: EncoderSource) -> DMCEnv:
@@ -248,8 +257,16 @@ def _run_in_process(enc: EncoderSource, act: Act | None, episodes: int, seed: in
     return parts
 
 
-def _init_worker(path: Path, policy: Path | None) -> None:
-    """Load the encoder, the policy and an environment once in a worker process.
+def _changed(path: Path) -> CheckpointError:
+    return CheckpointError(f"{path}: changed while the rollouts were collected (replaced after it was opened, "
+                           "e.g. by a `cody train` still running): a worker process read another version, so "
+                           "nothing was collected or cached from it; run the command again")
+
+
+def _init_worker(path: Path, policy: Path | None, encoder_digest: str, policy_digest: str | None) -> None:
+    """Load the encoder, the policy and an environment once in a worker process, checked to be the
+    versions the parent opened (the digests of the bytes it loaded): a file replaced since is
+    refused (``_worker_episode`` raises the CheckpointError), never mixed with the parent's.
 
     Each worker renders on one llvmpipe thread unless ``LP_NUM_THREADS`` is set (it is read when
     the first render creates the GL context, which happens below): workers that each spread
@@ -258,19 +275,33 @@ def _init_worker(path: Path, policy: Path | None) -> None:
     """
     os.environ.setdefault("LP_NUM_THREADS", "1")
     torch.set_num_threads(1)
-    enc = open_encoder(path)
-    _WORKER.update(enc=enc, act=_load_actor(policy, enc, path), env=_rollout_env(enc))
+    warnings.simplefilter("ignore", CheckpointWarning)  # the parent said it when it opened the files
+    _WORKER.clear()
+    try:
+        enc = open_encoder(path)
+        if enc.digest != encoder_digest:
+            raise _changed(path)
+        pol = None if policy is None else load_policy(policy)  # the parent checked that it fits
+        if pol is not None and pol.digest != policy_digest:
+            raise _changed(policy)
+    except CheckpointError as exc:  # raised with each task, so the parent gets it, not a dead pool
+        _WORKER["error"] = exc
+        return
+    _WORKER.update(enc=enc, act=_actions(pol), env=_rollout_env(enc))
 
 
 def _worker_episode(seed: int, episode: int) -> dict[str, np.ndarray]:
+    if "error" in _WORKER:
+        raise _WORKER["error"]
     return _run_episode(_WORKER["env"], _WORKER["enc"], _WORKER["act"], seed, episode)
 
 
-def _run_in_workers(path: Path, policy: Path | None, episodes: int, seed: int, workers: int,
-                    bar: StepProgress) -> list[dict[str, np.ndarray]]:
-    """The episodes spread over ``workers`` spawned processes, one task each, returned in order."""
+def _run_in_workers(path: Path, policy: Path | None, digests: tuple[str, str | None], episodes: int, seed: int,
+                    workers: int, bar: StepProgress) -> list[dict[str, np.ndarray]]:
+    """The episodes spread over ``workers`` spawned processes, one task each, returned in order;
+    each worker loads the files itself and checks them against ``digests`` (encoder, policy)."""
     pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                               initializer=_init_worker, initargs=(path, policy))
+                               initializer=_init_worker, initargs=(path, policy, *digests))
     parts: dict[int, dict[str, np.ndarray]] = {}
     try:
         futures = {pool.submit(_worker_episode, seed, ep): ep for ep in range(episodes)}
@@ -321,14 +352,15 @@ def collect(checkpoint: str | os.PathLike, *, episodes: int = 5, policy: str | N
     require_pixels(enc, path)
     require_renderable(enc, path)
     policy = resolve_policy(path, policy)
-    cache = cache_path(enc, policy, episodes, seed)
+    pol = _load_fitting_policy(policy, enc, path)  # the cache key is the digest of the bytes it loaded
+    cache = cache_path(enc, pol, episodes, seed)
     if use_cache and cache.is_file():
         return Rollouts.from_npz(cache)
-    act = _load_actor(policy, enc, path)
     workers = min(workers, episodes)
     with StepProgress(episodes, description="rollouts (episodes)", enabled=show_progress, training=False) as bar:
-        parts = (_run_in_process(enc, act, episodes, seed, bar) if workers == 1 else
-                 _run_in_workers(path, policy, episodes, seed, workers, bar))
+        parts = (_run_in_process(enc, _actions(pol), episodes, seed, bar) if workers == 1 else
+                 _run_in_workers(path, policy, (enc.digest, None if pol is None else pol.digest), episodes, seed,
+                                 workers, bar))
     rollouts = Rollouts(**{f.name: np.concatenate([p[f.name] for p in parts]) for f in fields(Rollouts)})
     if use_cache:
         atomic_write_bytes(cache, rollouts.to_npz_bytes())
