@@ -212,13 +212,14 @@ def resolve(path: str | os.PathLike) -> tuple[SourceKind, Path, dict | None]:
     """The kind that claims ``path``, its file (a run folder's encoder.pt) and its sidecar's JSON.
 
     Raises:
-        CheckpointError: a sidecar naming a network format no kind reads.
+        CheckpointError: an empty or malformed sidecar, or one naming a network format no kind reads.
     """
     file = encoder_file(path)
     side = external.read_sidecar(file)
     for kind in KINDS:
         if kind.claims(file, side):
             return kind, file, side
+    external.read_spec(file, side)  # raises what is wrong with the sidecar
     raise CheckpointError(f"{external.sidecar_of(file)}: network {external.network_format(side)!r} is not one of "
                           f"{', '.join(external.NETWORKS)}")
 

@@ -12,8 +12,10 @@ checkpoint. Two network formats, one sidecar:
   upstream since torch 2.13, still loadable). The archive holds TorchScript code and tensors.
 
 The sidecar says what the encoder expects, and ``adapt_obs`` turns cody's observations into
-that (frame stack, image size, channel order, dtype and scaling). The two sources here
-implement ``cody_tools.encoders.EncoderSource``; that module's registry picks between them.
+that (frame stack, image size, channel order, dtype and scaling); each field's type and value
+are checked when it is read. Both files are read once and loaded from those bytes, so a
+source's digest is that of what it loaded. The two sources here implement
+``cody_tools.encoders.EncoderSource``; that module's registry picks between them.
 """
 
 from __future__ import annotations
@@ -24,10 +26,9 @@ import os
 import re
 import warnings
 import zipfile
-from dataclasses import asdict, dataclass, fields
-from functools import cached_property
+from dataclasses import MISSING, asdict, dataclass, fields
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 import torch
@@ -35,7 +36,7 @@ from torch import nn
 
 from .envs import CHANNEL_ORDERS, CODY_CAMERA, OBS_INPUTS, ObservationSpec, get_task
 from .errors import CheckpointError, UsageError
-from .fileio import atomic_write, atomic_write_bytes, atomic_write_text, file_digest
+from .fileio import atomic_write, atomic_write_bytes, atomic_write_text, bytes_digest, file_digest, parse_json_object
 
 FORMAT = "cody_tools.external_encoder"
 # 1: TorchScript (no "network" field); 2: the "network" field names the format (torchscript, export)
@@ -70,18 +71,27 @@ class ExternalSpec:
     camera: int = CODY_CAMERA
     source: str = ""
 
-    def validate(self) -> None:
-        """Raise UsageError on the first field that is not allowed."""
+    def validate(self, spell: Callable[[Any], str] = repr) -> None:
+        """Raise UsageError on the first field whose type or value is not allowed, naming the
+        field, its value (written by ``spell``: ``json.dumps`` for a sidecar) and what is allowed."""
+        def refuse(name: str, allowed: str) -> UsageError:
+            return UsageError(f"external encoder {name} must be {allowed}, got {spell(getattr(self, name))}")
+
+        for name in ("name", "task"):
+            if not isinstance(getattr(self, name), str) or not getattr(self, name).strip():
+                raise refuse(name, "a non-empty string")
+        if not isinstance(self.source, str):
+            raise refuse("source", "a string")
         get_task(self.task)
         for name in ("frame_stack", "image_size", "latent_dim"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or value < 1:
-                raise UsageError(f"external encoder {name} must be a positive integer, got {value!r}")
-        if self.input not in INPUTS:
-            raise UsageError(f"external encoder input must be one of {', '.join(INPUTS)}, got {self.input!r}")
-        if self.channel_order not in CHANNEL_ORDERS:
-            raise UsageError(f"external encoder channel_order must be one of {', '.join(CHANNEL_ORDERS)}, "
-                             f"got {self.channel_order!r}")
+            if not _is_int(getattr(self, name)) or getattr(self, name) < 1:
+                raise refuse(name, "a positive integer")
+        if not isinstance(self.input, str) or self.input not in INPUTS:
+            raise refuse("input", f"one of {', '.join(INPUTS)}")
+        if not isinstance(self.channel_order, str) or self.channel_order not in CHANNEL_ORDERS:
+            raise refuse("channel_order", f"one of {', '.join(CHANNEL_ORDERS)}")
+        if not _is_int(self.camera) or self.camera < 0:
+            raise refuse("camera", f"an integer >= 0 (a MuJoCo camera id; cody renders {CODY_CAMERA})")
 
     @property
     def observation(self) -> ObservationSpec:
@@ -94,6 +104,11 @@ class ExternalSpec:
         return self.observation.obs_shape
 
 
+def _is_int(value: Any) -> bool:
+    """An integer, not a bool (JSON's ``true`` reads as Python's True, an int)."""
+    return isinstance(value, int) and not isinstance(value, bool)
+
+
 # the sidecar ------------------------------------------------------------------------------------
 def sidecar_of(path: str | os.PathLike) -> Path:
     """The sidecar of a network file: ``enc.pt`` / ``enc.pt2`` -> ``enc.json`` (a .json is its own)."""
@@ -101,16 +116,45 @@ def sidecar_of(path: str | os.PathLike) -> Path:
     return path if path.suffix == ".json" else path.with_suffix(".json")
 
 
-def read_sidecar(path: str | os.PathLike) -> dict[str, Any] | None:
-    """The JSON of ``path``'s sidecar when it exists and is an external-encoder sidecar, else None."""
+class Sidecar(dict):
+    """A sidecar's JSON object, and ``digest``: the SHA-256 of the bytes it was parsed from."""
+
+    def __init__(self, data: dict[str, Any], digest: str) -> None:
+        super().__init__(data)
+        self.digest = digest
+
+
+def _load_sidecar(side: Path) -> Sidecar:
+    """The JSON object of the file ``side``, read once.
+
+    Raises:
+        CheckpointError: one line naming the file: unreadable, empty, not JSON, not an object.
+    """
+    try:
+        raw = side.read_bytes()
+    except OSError as exc:
+        raise CheckpointError(f"{side}: not a readable external-encoder sidecar ({exc.strerror or exc})") from None
+    return Sidecar(parse_json_object(side, raw, CheckpointError), bytes_digest(raw))
+
+
+def read_sidecar(path: str | os.PathLike) -> Sidecar | None:
+    """``path``'s sidecar when it exists and is an external-encoder sidecar; None when there is
+    none, or when the JSON beside a network file is not a sidecar.
+
+    Raises:
+        CheckpointError: a sidecar that is empty or not a JSON object, or a .json named itself
+            that is not an external-encoder sidecar.
+    """
     side = sidecar_of(path)
     if not side.is_file():
         return None
-    try:
-        data = json.loads(side.read_text())
-    except (OSError, ValueError, UnicodeDecodeError):
-        return None
-    return data if isinstance(data, dict) and data.get("format") == FORMAT else None
+    data = _load_sidecar(side)
+    if data.get("format") == FORMAT:
+        return data
+    if Path(path).suffix == ".json":
+        raise CheckpointError(f"{side}: not an external-encoder sidecar (its 'format' is "
+                              f"{json.dumps(data.get('format'))}, a sidecar's is {json.dumps(FORMAT)})")
+    return None
 
 
 def network_format(sidecar: dict[str, Any]) -> str:
@@ -134,30 +178,40 @@ def _beside(side: Path, name: Any) -> str:
 def read_spec(path: str | os.PathLike, data: dict[str, Any] | None = None) -> tuple[ExternalSpec, Path]:
     """The sidecar's spec and the network file it names (``data``: the sidecar's JSON, if read).
 
+    Every field's type and value is checked here, when the sidecar is read.
+
     Raises:
-        CheckpointError: an unreadable sidecar, a newer format, a network file that is not beside
-            it (a path that leaves its folder) or is missing, or a bad field.
+        CheckpointError: an unreadable or malformed sidecar, a newer format, a network file that
+            is not beside it (a path that leaves its folder) or is missing, a missing field, or a
+            field of another type or value than allowed (one line naming the file, the field, the
+            value and what is allowed).
     """
     side = sidecar_of(path)
     if data is None:
-        try:
-            data = json.loads(side.read_text())
-        except (OSError, ValueError) as exc:
-            raise CheckpointError(f"{side}: not a readable external-encoder sidecar ({exc})") from None
+        data = _load_sidecar(side)
     if data.get("format") != FORMAT:
-        raise CheckpointError(f"{side}: not an external-encoder sidecar (format {data.get('format')!r})")
-    if int(data.get("format_version", 0)) > FORMAT_VERSION:
-        raise CheckpointError(f"{side}: format version {data['format_version']} is newer than this cody_tools reads")
-    fmt = network_format(data)
-    if fmt not in NETWORKS:
-        raise CheckpointError(f"{side}: network {fmt!r} is not one of {', '.join(NETWORKS)}")
+        raise CheckpointError(f"{side}: not an external-encoder sidecar (format {json.dumps(data.get('format'))})")
+    version = data.get("format_version", 0)
+    if not _is_int(version):
+        raise CheckpointError(f"{side}: external encoder format_version must be an integer, got {json.dumps(version)}")
+    if version > FORMAT_VERSION:
+        raise CheckpointError(f"{side}: format version {version} is newer than this cody_tools reads")
+    fmt = data.get("network", "torchscript")
+    if not isinstance(fmt, str) or fmt not in NETWORKS:
+        raise CheckpointError(f"{side}: external encoder network must be one of {', '.join(NETWORKS)}, "
+                              f"got {json.dumps(fmt)}")
+    required = [f.name for f in fields(ExternalSpec) if f.default is MISSING]
+    missing = [name for name in required if name not in data]
+    if missing:
+        raise CheckpointError(f"{side}: lacks the field(s) {', '.join(missing)} (a sidecar needs "
+                              f"{', '.join(required)})")
     net = side.parent / _beside(side, data.get("file", side.with_suffix(NETWORKS[fmt]).name))
     if not net.is_file():
         raise CheckpointError(f"{side}: its network file {net} does not exist (export writes both; copy both)")
+    spec = ExternalSpec(**{f.name: data[f.name] for f in fields(ExternalSpec) if f.name in data})
     try:
-        spec = ExternalSpec(**{f.name: data[f.name] for f in fields(ExternalSpec) if f.name in data})
-        spec.validate()
-    except (TypeError, UsageError) as exc:
+        spec.validate(spell=json.dumps)
+    except UsageError as exc:
         raise CheckpointError(f"{side}: {exc}") from None
     return spec, net
 
@@ -234,7 +288,8 @@ class SidecarSource:
 
     ``encode`` takes cody's observations (uint8, (N, 3k, H, W), RGB) and adapts them: the
     newest ``frame_stack`` frames, resized to ``image_size``, channels reordered, scaled.
-    Subclasses say how the network file is read.
+    Subclasses say how the network file's bytes are loaded. ``digest`` is that of the
+    sidecar's bytes and the network's bytes it loaded (both decide the latents).
     """
 
     kind = ""
@@ -245,7 +300,14 @@ class SidecarSource:
 
     def __init__(self, path: str | os.PathLike, sidecar: dict[str, Any] | None = None) -> None:
         self.path = sidecar_of(path)            # the sidecar
+        sidecar = sidecar if sidecar is not None else _load_sidecar(self.path)
         self.sidecar_spec, self.network = read_spec(self.path, sidecar)
+        side_digest = getattr(sidecar, "digest", None) or file_digest(self.path)  # a plain dict: the file's
+        try:
+            raw = self.network.read_bytes()
+        except OSError as exc:
+            raise CheckpointError(f"{self.network}: cannot be read ({exc.strerror or exc})") from None
+        self.digest = side_digest + bytes_digest(raw)
         s = self.sidecar_spec
         self.spec = s.observation
         self.task = get_task(s.task).name
@@ -253,7 +315,7 @@ class SidecarSource:
         self.name = self.path.stem              # tables: the file's stem (drq for drq.json)
         self.title = f"{s.name} (external)"     # legends and the browser's dropdown
         self.device = torch.device("cpu")
-        self.encoder = self._checked(self._load_network(self.network))
+        self.encoder = self._checked(self._load_network(self.network, raw))
         task = get_task(s.task)
         self.meta: dict[str, Any] = {
             "task": task.name, "method": f"external:{s.name}", "env_step": None,
@@ -262,7 +324,8 @@ class SidecarSource:
                        "action_repeat": task.action_repeat, "episode_length": 1000},
         }
 
-    def _load_network(self, net: Path) -> nn.Module:
+    def _load_network(self, net: Path, raw: bytes) -> nn.Module:
+        """The network in ``raw``, the bytes of the file ``net``."""
         raise NotImplementedError
 
     def _checked(self, module: nn.Module) -> nn.Module:
@@ -278,11 +341,6 @@ class SidecarSource:
                                       f"{str(exc).splitlines()[0][:160]}") from None
         _check_output(out, spec, 2, str(self.network))
         return module
-
-    @cached_property
-    def digest(self) -> str:
-        """Its sidecar's digest and its network's: both decide the latents."""
-        return file_digest(self.path) + file_digest(self.network)
 
     def adapt(self, obs: torch.Tensor) -> torch.Tensor:
         """cody observations (N, 3k, H, W) uint8 -> the encoder's input convention."""
@@ -325,11 +383,11 @@ class TorchScriptSource(SidecarSource):
     kind = "torchscript"
     label = "TorchScript"
 
-    def _load_network(self, net: Path) -> nn.Module:
+    def _load_network(self, net: Path, raw: bytes) -> nn.Module:
         try:
             with warnings.catch_warnings():
                 warnings.simplefilter("ignore")
-                return torch.jit.load(str(net), map_location="cpu")
+                return torch.jit.load(io.BytesIO(raw), map_location="cpu")
         except Exception:  # noqa: BLE001 - any failure means the same thing to the user
             raise CheckpointError(f"{net}: not a TorchScript file (export it with "
                                   "cody_tools.external.export_encoder, or torch.jit.save)") from None
@@ -357,8 +415,8 @@ class ExportSource(SidecarSource):
     kind = "export"
     label = "torch.export"
 
-    def _load_network(self, net: Path) -> nn.Module:
-        return ProgramModule(read_program(net))
+    def _load_network(self, net: Path, raw: bytes) -> nn.Module:
+        return ProgramModule(read_program(net, raw))
 
 
 SOURCES = {cls.kind: cls for cls in (TorchScriptSource, ExportSource)}
@@ -374,7 +432,10 @@ def load_external(path: str | os.PathLike) -> SidecarSource:
     data = read_sidecar(path)
     if data is None:
         read_spec(path)  # raises the reason
-    return SOURCES[network_format(data)](path, data)
+    fmt = network_format(data)
+    if fmt not in SOURCES:
+        read_spec(path, data)  # raises the reason
+    return SOURCES[fmt](path, data)
 
 
 # reading a .pt2 without unpickling ------------------------------------------------------------------
@@ -434,7 +495,7 @@ def _check_graph(path: Path, model: dict[str, Any]) -> None:
         raise _refuse(path, f"its shape expression {str(bad)[:80]!r} is not plain arithmetic")
 
 
-def read_program(path: str | os.PathLike) -> torch.export.ExportedProgram:
+def read_program(path: str | os.PathLike, data: bytes | None = None) -> torch.export.ExportedProgram:
     """Load a ``torch.export.save`` archive without unpickling anything.
 
     ``torch.export.load`` unpickles where an archive asks it to: payloads marked
@@ -444,13 +505,14 @@ def read_program(path: str | os.PathLike) -> torch.export.ExportedProgram:
     checked there: every member is one of a plain archive's (JSON, raw tensor bytes), no payload
     is pickled, the example inputs load with ``weights_only=True``, and the graph holds no guard
     code, calls only registered operators and has plain shape expressions. Those same bytes are
-    then handed to ``torch.export.load``: it finds nothing to unpickle.
+    then handed to ``torch.export.load``: it finds nothing to unpickle. ``data``: the file's
+    bytes, when already read.
 
     Raises:
         CheckpointError: one line naming what was refused, or a file that is no archive.
     """
     path = Path(path)
-    data = path.read_bytes()
+    data = path.read_bytes() if data is None else data
     try:
         archive = zipfile.ZipFile(io.BytesIO(data))
         names = archive.namelist()

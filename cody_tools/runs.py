@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import RunLockedError, UsageError
-from .fileio import atomic_write_text
+from .fileio import atomic_write_text, read_json_object
 
 ROOT = Path("checkpoints")
 CONFIG, RUN_INFO, TRAIN_CSV, EVAL_CSV = "config.json", "run_info.json", "train.csv", "eval.csv"
@@ -311,12 +311,13 @@ def read_json(folder: Path, name: str = CONFIG) -> dict[str, Any]:
     """A run folder's ``config.json`` (or another JSON file of it).
 
     Raises:
-        UsageError: the file does not exist.
+        UsageError: the file does not exist, or is empty, not valid JSON or not a JSON object
+            (one line naming it and what is wrong).
     """
     path = Path(folder) / name
     if not path.is_file():
         raise UsageError(f"{path} does not exist")
-    return json.loads(path.read_text())
+    return read_json_object(path, UsageError)
 
 
 def read_csv(path: Path) -> list[dict[str, str]]:

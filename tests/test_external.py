@@ -256,3 +256,22 @@ def test_inspect_describes_a_transfer_run_on_an_external_encoder(exported, tmp_p
     lines = dict(describe(run))
     assert "policy.pt" in lines["run folder"] and lines["latent size"] == "24"
     assert str(exported.resolve()) in lines["encoder"] and lines["observation"].startswith("6 x 64 x 64")
+
+
+def test_an_opened_external_encoder_keeps_the_digest_of_the_bytes_it_loaded(exported, tmp_path):
+    """Its digest (the rollout cache's key, what a policy trained on it records) is that of the two
+    files as they were read, even once they are replaced."""
+    from cody_tools.fileio import file_digest
+
+    side, net = tmp_path / "drq.json", tmp_path / "drq.pt"
+    side.write_text(exported.read_text())
+    net.write_bytes(exported.with_suffix(".pt").read_bytes())
+    source = open_encoder(side)
+    loaded = file_digest(side) + file_digest(net)
+    assert source.digest == loaded
+    torch.manual_seed(1)  # another network, and another sidecar, over both files
+    export_encoder(DrQStyleEncoder(), torch.rand(2, 6, 64, 64), dict(META, source="another"), tmp_path / "new" / "drq.pt")
+    net.write_bytes((tmp_path / "new" / "drq.pt").read_bytes())
+    side.write_text((tmp_path / "new" / "drq.json").read_text())
+    assert source.digest == loaded and source.training_module().digest == loaded
+    assert open_encoder(side).digest == file_digest(side) + file_digest(net) != loaded
