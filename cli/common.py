@@ -17,6 +17,22 @@ from cody_tools.options import field_default, flag_name
 USAGE_ERRORS = (UsageError, CheckpointError)  # UnknownTaskError is a UsageError
 
 
+def help_texts(doc: str) -> tuple[str, str]:
+    """A command's ``--help`` text and its one line in ``cody --help``, from its docstring.
+
+    Each paragraph's lines are joined into one (typer keeps a docstring's line breaks, which
+    would break a sentence where the source wrapped it); the one line is the first paragraph.
+    """
+    paragraphs = [" ".join(p.split()) for p in inspect.cleandoc(doc).split("\n\n") if p.strip()]
+    return "\n\n".join(paragraphs), paragraphs[0]
+
+
+def add_command(app: typer.Typer, name: str, func: Callable) -> None:
+    """Add ``func`` to ``app`` as the command ``name``, its help texts from its docstring."""
+    text, short = help_texts(func.__doc__ or "")
+    app.command(name, help=text, short_help=short)(func)
+
+
 def fail(message: str, code: int = 2) -> None:
     """Print one line to stderr and exit."""
     typer.secho(f"error: {message}", err=True, fg=typer.colors.RED)

@@ -6,7 +6,7 @@ import typer
 
 from cody_tools.gym_check import GymConfig, gym_check
 
-from .common import config_command
+from .common import add_command, config_command
 
 
 @config_command(GymConfig)
@@ -21,4 +21,4 @@ def gym_command(cfg: GymConfig) -> None:
 
 def register(app: typer.Typer) -> None:
     """Add `gym` to the app."""
-    app.command("gym")(gym_command)
+    add_command(app, "gym", gym_command)

@@ -1,4 +1,9 @@
-"""Entry point of the `cody` command: sets MUJOCO_GL, registers the sub-commands."""
+"""Entry point of the `cody` command: sets MUJOCO_GL, registers the sub-commands.
+
+Importing this imports each command's options (torch-free config modules), never its work: a
+command imports its library code when it runs, so ``--help`` and a mistyped option answer at once
+(``tests/test_cli_startup.py``).
+"""
 
 from __future__ import annotations
 
@@ -43,7 +48,7 @@ def _root() -> None:
 
 @functools.lru_cache(maxsize=1)
 def _command() -> Any:
-    """The click command typer builds from ``app`` (built once: it takes a good part of a second)."""
+    """The click command typer builds from ``app`` (built once)."""
     return typer.main.get_command(app)
 
 

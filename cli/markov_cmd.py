@@ -4,15 +4,17 @@ from __future__ import annotations
 
 import typer
 
-from cody_tools.analysis.markov_run import MarkovConfig, format_paired, format_table, run_markov
+from cody_tools.analysis.markov_config import MarkovConfig
 
-from .common import config_command
+from .common import add_command, config_command
 
 
 @config_command(MarkovConfig)
 def markov_command(cfg: MarkovConfig) -> None:
     """Next-state error and history gains (one target for every encoder), self-prediction CMI,
     state probes and the own model's error, with 95% intervals and paired differences."""
+    from cody_tools.analysis.markov_run import format_paired, format_table, run_markov
+
     result = run_markov(cfg)
     typer.echo(format_table(result.rows))
     if result.paired:
@@ -31,4 +33,4 @@ def markov_command(cfg: MarkovConfig) -> None:
 
 def register(app: typer.Typer) -> None:
     """Add `markov` to the app."""
-    app.command("markov")(markov_command)
+    add_command(app, "markov", markov_command)

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import typer
 
-from cody_tools.report import ReportConfig, make_report
-from cody_tools.sweep import SweepConfig, run_sweep, status_table, summarize
+from cody_tools.report_config import ReportConfig
+from cody_tools.sweep import SweepConfig
 
-from .common import config_command
+from .common import add_command, config_command
 
 
 @config_command(SweepConfig, train_options=("task", "method", "seed", "steps", "progress"))
@@ -19,6 +19,8 @@ def sweep_command(cfg: SweepConfig) -> None:
     """
     from rich.console import Console
     from rich.live import Live
+
+    from cody_tools.sweep import run_sweep, status_table, summarize
 
     console = Console(stderr=True)
     with Live(console=console, refresh_per_second=2) as live:
@@ -32,6 +34,8 @@ def sweep_command(cfg: SweepConfig) -> None:
 @config_command(ReportConfig)
 def report_command(cfg: ReportConfig) -> None:
     """Tables (mean +- standard error, IQM, last-3 mean, probability of improvement), curves per task, compute."""
+    from cody_tools.report import make_report
+
     result = make_report(cfg.root, cfg.at, cfg.out, cfg.paper, cfg.paper_range, cfg.markov)
     typer.echo(result.markdown)
     typer.echo(f"\ntable:   {result.table_md}, {result.table_csv}, {result.improvement_csv}")
@@ -43,5 +47,5 @@ def report_command(cfg: ReportConfig) -> None:
 
 def register(app: typer.Typer) -> None:
     """Add `sweep` and `report` to the app."""
-    app.command("sweep")(sweep_command)
-    app.command("report")(report_command)
+    add_command(app, "sweep", sweep_command)
+    add_command(app, "report", report_command)

@@ -6,14 +6,16 @@ import typer
 
 from cody_tools import runs
 from cody_tools.config import PRESET_NOTES
-from cody_tools.train import TrainCommand, run_train
+from cody_tools.train_command import TrainCommand
 
-from .common import config_command
+from .common import add_command, config_command
 
 
 @config_command(TrainCommand, train_options=("task", "method", "seed", "steps", "device"))
 def train_command(cfg: TrainCommand) -> None:
     """Train an agent from pixels and write its run folder (encoder.pt, policy.pt, logs)."""
+    from cody_tools.train import run_train
+
     result = run_train(cfg)
     ret = "n/a" if result.eval_return is None else f"{result.eval_return:.1f}"
     typer.echo(f"done: {result.env_step} env steps, last eval return {ret}")
@@ -27,4 +29,4 @@ def train_command(cfg: TrainCommand) -> None:
 
 def register(app: typer.Typer) -> None:
     """Add `train` to the app."""
-    app.command("train")(train_command)
+    add_command(app, "train", train_command)

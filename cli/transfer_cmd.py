@@ -5,9 +5,9 @@ from __future__ import annotations
 import typer
 
 from cody_tools.config import PRESET_NOTES
-from cody_tools.transfer import PAPER_PAIRS, TransferConfig, run_transfer
+from cody_tools.transfer_config import PAPER_PAIRS, TransferConfig
 
-from .common import config_command
+from .common import add_command, config_command
 
 # set by the transfer itself: the tasks, the seed and budget, the source encoder and its shape
 _SET_BY_TRANSFER = ("task", "method", "seed", "steps", "progress", "encoder_init", "freeze_encoder",
@@ -21,6 +21,8 @@ def transfer_command(cfg: TransferConfig) -> None:
     The paper's pairs: PAIRS. Any training-config field (e.g. --eval-every, --batch-size, --amp)
     applies to both agents.
     """
+    from cody_tools.transfer import run_transfer
+
     result = run_transfer(cfg)
     typer.echo(result.summary)
     typer.echo(f"curves: {result.plot}")
@@ -35,4 +37,4 @@ transfer_command.__doc__ = transfer_command.__doc__.replace(
 
 def register(app: typer.Typer) -> None:
     """Add `transfer` to the app."""
-    app.command("transfer")(transfer_command)
+    add_command(app, "transfer", transfer_command)

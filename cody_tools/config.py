@@ -9,14 +9,16 @@ from __future__ import annotations
 import dataclasses
 import json
 from dataclasses import dataclass
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from .device import resolve_device
-from .envs import TASKS, TaskSpec, get_task
 from .errors import UsageError
-from .losses import OBJECTIVES, Objective
-from .methods import MethodSpec, get_method
+from .method_table import MethodSpec, get_method
 from .options import SEED, check_fields, option
+from .tasks import TASKS, TaskSpec, get_task
+
+if TYPE_CHECKING:
+    from .losses import Objective
 
 
 def _f(default: Any, help: str, group: str, **rule: Any) -> Any:
@@ -106,9 +108,8 @@ class TrainConfig:
         Raises:
             UsageError: see ``validate``.
         """
+        check_fields(self)  # each field's declared type and rule (options.py), task and method names included
         task = get_task(self.task)
-        get_method(self.method)
-        check_fields(self)  # each field's declared range (options.py)
         if self.actor_log_std_min >= self.actor_log_std_max:
             raise UsageError(f"--actor-log-std-min must be below --actor-log-std-max, got "
                              f"{self.actor_log_std_min} and {self.actor_log_std_max}")
@@ -158,6 +159,8 @@ PRESET_NOTES: dict[str, str] = {
 }
 
 FIELD_NAMES = tuple(f.name for f in dataclasses.fields(TrainConfig))
+# fields a resumed run may change; every other field must match the saved config
+RESUMABLE_FIELDS = ("steps", "device", "progress", "tensorboard", "video_every")
 # what a config.json written before a field existed meant by it (the behaviour of that version)
 LEGACY_VALUES: dict[str, Any] = {"encoder_update": "joint"}
 # fields of older versions under their new names
@@ -190,8 +193,6 @@ def resolve_task_settings(cfg: TrainConfig) -> tuple[TaskSpec, MethodSpec, Train
     """The task, the method and ``cfg.resolved()``: what the training loop starts from."""
     return get_task(cfg.task), get_method(cfg.method), cfg.resolved()
 
-
-check_objectives(OBJECTIVES)  # every built-in objective's weight is a field: fail at import, not in training
 
 
 def field_docs() -> list[tuple[str, str, Any, str, str]]:

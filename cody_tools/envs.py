@@ -1,7 +1,7 @@
 """DeepMind Control Suite environments with pixel observations and frame stacking.
 
-The registry :data:`TASKS` lists the benchmark tasks with their customary action
-repeat and batch size. :func:`make_env` builds a :class:`DMCEnv` whose
+The registry :data:`TASKS` (``tasks.py``, re-exported here) lists the benchmark tasks with
+their customary action repeat and batch size. :func:`make_env` builds a :class:`DMCEnv` whose
 :meth:`DMCEnv.reset` and :meth:`DMCEnv.step` return :class:`Step` records.
 
 Rendering goes through MuJoCo; choose the backend with the ``MUJOCO_GL``
@@ -11,16 +11,15 @@ never sets it.
 
 from __future__ import annotations
 
-import difflib
 import functools
 from collections import deque
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-import torch
 
 from .errors import UnknownTaskError, UsageError
+from .tasks import ALIASES, TASKS, TaskSpec, get_task, task_names
 
 __all__ = [
     "ALIASES",
@@ -31,79 +30,8 @@ __all__ = [
     "UnknownTaskError",
     "get_task",
     "make_env",
+    "task_names",
 ]
-
-
-@dataclass(frozen=True)
-class TaskSpec:
-    """A registered DMC task.
-
-    Attributes:
-        name: Registry key, ``"<domain>-<task>"``.
-        domain: dm_control domain name, e.g. ``"ball_in_cup"``.
-        task: dm_control task name, e.g. ``"catch"``.
-        action_repeat: Default number of env steps per agent step.
-        batch_size: Default training batch size.
-    """
-
-    name: str
-    domain: str
-    task: str
-    action_repeat: int
-    batch_size: int
-
-
-def _spec(domain: str, task: str, action_repeat: int, batch_size: int = 256) -> TaskSpec:
-    return TaskSpec(f"{domain}-{task}", domain, task, action_repeat, batch_size)
-
-
-TASKS: dict[str, TaskSpec] = {
-    s.name: s
-    for s in (
-        _spec("ball_in_cup", "catch", 4),
-        _spec("finger", "spin", 2),
-        _spec("reacher", "easy", 4),
-        _spec("cartpole", "swingup", 8),
-        _spec("cartpole", "balance", 8),
-        _spec("walker", "walk", 2),
-        _spec("walker", "run", 2),
-        _spec("walker", "stand", 2),
-        _spec("cheetah", "run", 4, 512),
-    )
-}
-
-ALIASES: dict[str, str] = {"ball-in-cup-catch": "ball_in_cup-catch"}
-
-
-def task_names() -> list[str]:
-    """Every name ``get_task`` accepts: the registry's, then the aliases."""
-    return [*TASKS, *ALIASES]
-
-
-def get_task(name: str) -> TaskSpec:
-    """Look up a task by registry name or alias.
-
-    Args:
-        name: A key of :data:`TASKS` or :data:`ALIASES`.
-
-    Returns:
-        The matching :class:`TaskSpec`.
-
-    Raises:
-        UnknownTaskError: If the name is unknown; the one-line message suggests
-            the closest name and lists all known tasks.
-    """
-    if name in TASKS:
-        return TASKS[name]
-    if name in ALIASES:
-        return TASKS[ALIASES[name]]
-    raise UnknownTaskError(_unknown_task_message(name))
-
-
-def _unknown_task_message(name: str) -> str:
-    close = difflib.get_close_matches(name, [*TASKS, *ALIASES], n=1)
-    hint = f"; did you mean '{ALIASES.get(close[0], close[0])}'?" if close else ";"
-    return f"unknown task '{name}'{hint} known tasks: {', '.join(sorted(TASKS))}"
 
 
 # the MuJoCo camera cody's observations come from (make_env's default)
@@ -440,6 +368,8 @@ class DMCEnv:
             "cached_gaussian": float}``, storable with ``torch.save`` and
             loadable with ``torch.load(..., weights_only=True)``.
         """
+        import torch
+
         _, keys, pos, has_gauss, cached = self._env.task.random.get_state()
         return {
             "keys": torch.from_numpy(keys.astype(np.int64)),
@@ -455,6 +385,8 @@ class DMCEnv:
             state: The dict returned by :meth:`random_state` (keys may be a
                 tensor or a numpy array).
         """
+        import torch
+
         keys = state["keys"]
         keys = keys.numpy() if isinstance(keys, torch.Tensor) else np.asarray(keys)
         self._env.task.random.set_state(

@@ -12,41 +12,14 @@ from dataclasses import dataclass
 import numpy as np
 
 from .encoders import load_policy, open_encoder
-from .envs import env_for_checkpoint, get_task, make_env, task_names
+from .envs import env_for_checkpoint, get_task, make_env
 from .errors import UsageError
 from .episodes import Act, reference_act, run_episode
-from .options import SEED, check_fields, option
+from .evaluate_config import POLICIES, EvaluateConfig
 from .progress import StepProgress
-from .runs import POLICY
-from .video import resolve_checkpoint
+from .runs import POLICY, resolve_checkpoint
 
-POLICIES = ("own", "random", "zero")
-
-
-@dataclass
-class EvaluateConfig:
-    """Options of ``policy_returns`` (and `cody evaluate`)."""
-
-    checkpoint: str | None = option(None, "policy.pt, encoder.pt or a run folder; omit it and give --task "
-                                    "for a reference policy.", argument=True, path="in")
-    task: str | None = option(None, "Task of a reference policy when no checkpoint is given, e.g. walker-walk.",
-                              choices=task_names)
-    policy: str = option("own", "own: the checkpoint's policy.pt, deterministic actions; random: uniform random "
-                         "actions; zero: all-zero actions.", choices=lambda: POLICIES)
-    episodes: int = option(10, "Episodes to average over.", low=1, high=100_000)
-    seed: int = option(0, "Seed of the environment (initial states) and of random actions.", **SEED)
-    json: bool = option(False, "Print the figures as JSON on stdout instead of a line of text.")
-    show_progress: bool = option(True, "Show progress over episodes on stderr.", cli=False)
-
-    def validate(self) -> None:
-        """Raise UsageError on the first bad option."""
-        check_fields(self)  # each option's declared rule (options.py)
-        if self.checkpoint is None:
-            if self.task is None:
-                raise UsageError("give a checkpoint, or --task with --policy random or zero")
-            if self.policy == "own":
-                raise UsageError("--policy own needs a checkpoint; without one choose --policy random or zero")
-            get_task(self.task)
+__all__ = ["POLICIES", "EvaluateConfig", "Returns", "policy_returns"]
 
 
 @dataclass

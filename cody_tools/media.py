@@ -12,13 +12,15 @@ from __future__ import annotations
 import functools
 import os
 from pathlib import Path
-from typing import Any, Callable, TypeVar
+from typing import TYPE_CHECKING, Any, Callable, TypeVar
 
-import numpy as np
-
-from .envs import DMCEnv, Step
-from .episodes import Act, run_episode
 from .fileio import atomic_write
+
+if TYPE_CHECKING:  # imported where used: `cody video`'s options read the sizes below without numpy
+    import numpy as np
+
+    from .envs import DMCEnv, Step
+    from .episodes import Act
 
 __all__ = ["MACROBLOCK", "MAX_SIZE", "MIN_SIZE", "SUFFIXES", "annotate", "record_episode",
            "tensorboard_can_show_videos", "write_video"]
@@ -27,7 +29,7 @@ SUFFIXES = (".mp4", ".gif")
 # H.264 codes 16x16 macroblocks: other sizes would be padded or rescaled by the encoder
 MIN_SIZE, MAX_SIZE, MACROBLOCK = 16, 1024, 16
 
-Write = Callable[[np.ndarray], None]
+Write = Callable[["np.ndarray"], None]
 T = TypeVar("T")
 
 
@@ -44,6 +46,7 @@ def _font(size: int) -> Any:
 
 def annotate(frame: np.ndarray, text: str) -> np.ndarray:
     """``frame`` (uint8, H x W x 3) with ``text`` in white on a black box in the top-left corner."""
+    import numpy as np
     from PIL import Image, ImageDraw
 
     image = Image.fromarray(frame)
@@ -76,6 +79,8 @@ def record_episode(env: DMCEnv, act: Act, size: int, write: Write, label: str = 
     Returns:
         The episode's return.
     """
+    from .episodes import run_episode
+
     total = 0.0
 
     def on_step(step: Step) -> None:

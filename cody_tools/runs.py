@@ -111,6 +111,35 @@ def policy_file(path: str | os.PathLike) -> Path:
     return path / POLICY if path.is_dir() else path
 
 
+def resolve_checkpoint(path: str | os.PathLike) -> tuple[Path, Path | None]:
+    """The checkpoint that describes the task, and the policy.pt that can act on it (or None).
+
+    ``path`` is a policy.pt (both), an encoder.pt (itself, and the policy.pt beside it when
+    there is one) or a run folder (its policy.pt, else its encoder.pt). A file is judged by the
+    format it records, not by its name (torch is imported to read it; a folder needs none).
+
+    Raises:
+        UsageError: a folder without either file, or a snapshot.pt.
+        CheckpointError: a file that is not a cody checkpoint.
+    """
+    path = Path(path)
+    if path.is_dir():
+        if (path / POLICY).is_file():
+            return path / POLICY, path / POLICY
+        if (path / ENCODER).is_file():
+            return path / ENCODER, None
+        raise UsageError(f"{path}: not a run folder (it holds neither {POLICY} nor {ENCODER})")
+    from .checkpoints import ENCODER_FORMAT, POLICY_FORMAT, checkpoint_format
+
+    kind = checkpoint_format(path)
+    if kind == POLICY_FORMAT:
+        return path, path
+    if kind == ENCODER_FORMAT:
+        beside = path.parent / POLICY
+        return path, beside if beside.is_file() else None
+    raise UsageError(f"{path}: is a '{kind}' file; pass a {POLICY}, an {ENCODER} or a run folder")
+
+
 def analysis_dir(checkpoint: str | os.PathLike) -> Path:
     """``<run folder>/analysis``: where the analysis tools write by default, for a checkpoint
     file (encoder.pt, or an external encoder's file) or a run folder."""

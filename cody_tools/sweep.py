@@ -16,12 +16,12 @@ from pathlib import Path
 from typing import Any, Callable
 
 from .config import PRESETS, make_config
-from .envs import get_task, task_names
 from .errors import UsageError
 from .fileio import atomic_write_text
 from . import runs
-from .methods import METHODS
+from .method_table import METHODS
 from .options import SEED, check_fields, option
+from .tasks import get_task, task_names
 
 STATES = ("pending", "running", "done", "skipped", "failed")
 

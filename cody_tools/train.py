@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import errno
 import sys
 import time
@@ -18,7 +17,7 @@ from .version import __version__, source_commit
 from .agent import Agent
 from .checkpoints import (check_shapes, encoder_arch, encoder_payload, load_snapshot, policy_payload, save_files,
                           snapshot_payload, stores_weights)
-from .config import (FIELD_NAMES, PRESETS, TrainConfig, config_from_dict, legacy_fields, make_config,
+from .config import (FIELD_NAMES, RESUMABLE_FIELDS, TrainConfig, config_from_dict, legacy_fields, make_config,
                      resolve_task_settings)
 from .device import device_name, resolve_device
 from .envs import DMCEnv, get_task, make_env
@@ -29,14 +28,12 @@ from .episodes import evaluate, run_episode
 from .encoders import EncoderSource, open_encoder, require_renderable
 from .methods import get_method
 from .metrics import MetricAccumulator
-from .options import RULES, check_fields, check_given, field_default, option
 from .progress import StepProgress
 from .replay import ReplayBuffer
 from .seeding import derived_seeds, rng_state, seed_everything, set_rng_state
+from .train_command import TrainCommand  # the options of run_train (torch-free; re-exported)
 from .media import record_episode, tensorboard_can_show_videos, write_video
 
-# fields a resumed run may change; every other field must match the saved config
-RESUMABLE_FIELDS = ("steps", "device", "progress", "tensorboard", "video_every")
 # evaluation videos (video_every): frame side in pixels and playback rate
 VIDEO_SIZE, VIDEO_FPS = 256, 30
 # what a full disk, a quota or a file-size limit makes a write raise
@@ -402,50 +399,6 @@ def _train_locked(resolved: TrainConfig, run_dir: Path, resume: bool, force: boo
 
 
 # `cody train` --------------------------------------------------------------------------------------
-_TRAIN_FIELDS = {f.name: f for f in dataclasses.fields(TrainConfig)}
-
-
-def _given_only(name: str, note: str = "") -> Any:
-    """A TrainConfig field as a `cody train` option that stays None unless given (so a resumed
-    run keeps what it was started with), its help and default TrainConfig's."""
-    f = _TRAIN_FIELDS[name]
-    default = "the preset's" if name == "steps" else field_default(f)
-    extra = f"; {note}" if note else ""
-    resume = "changes the run's" if name in RESUMABLE_FIELDS else "must be the run's"
-    rule = {k: f.metadata[k] for k in RULES}
-    return option(None, f"{f.metadata['help']} (default: {default}{extra}; with --resume: {resume})", **rule)
-
-
-@dataclass
-class TrainCommand:
-    """Options of ``run_train`` (and `cody train`); every other TrainConfig field goes in ``overrides``."""
-
-    task: str | None = _given_only("task")
-    method: str | None = _given_only("method", "docs/training.md, Methods")
-    seed: int | None = _given_only("seed")
-    steps: int | None = _given_only("steps")
-    preset: str = option("paper", f"One of {', '.join(PRESETS)} (paper: the paper's budget; cpu: about an hour on "
-                         "2 CPU cores; smoke: minutes); ignored with --resume.", choices=lambda: PRESETS)
-    run_dir: str | None = option(None, "Run folder (default: checkpoints/<task>-<method>-seed<N>).", path="out")
-    device: str | None = _given_only("device")
-    resume: bool = option(False, "Continue an interrupted run from its snapshot, with the config it was started "
-                          "with (options given must agree, except --steps and --device).")
-    force: bool = option(False, "Replace an existing run folder.")
-    overrides: dict = option({}, "The other TrainConfig fields given (the CLI's config options).", cli=False)
-
-    def given(self) -> dict[str, Any]:
-        """Every TrainConfig field given, by name."""
-        named = dict(task=self.task, method=self.method, seed=self.seed, steps=self.steps, device=self.device)
-        return {k: v for k, v in {**named, **(self.overrides or {})}.items() if v is not None}
-
-    def validate(self) -> None:
-        """Raise UsageError on both --resume and --force, or a value outside its field's range
-        (``run_train`` checks the rest: the task and method, and the config as a whole)."""
-        runs.check_flags(self.resume, self.force)
-        check_fields(self)
-        check_given(TrainConfig, self.overrides or {})
-
-
 def run_train(cmd: TrainCommand) -> TrainResult:
     """`cody train`: a new run from ``cmd.preset`` and the fields given, or ``--resume`` of a run
     folder with its saved config (fields given must agree, except the resumable ones)."""
@@ -453,7 +406,7 @@ def run_train(cmd: TrainCommand) -> TrainResult:
     given = cmd.given()
     if not cmd.resume:
         return train(make_config(cmd.preset, **given), cmd.run_dir, force=cmd.force)
-    named = {k: given.get(k, field_default(_TRAIN_FIELDS[k])) for k in ("task", "method", "seed")}
+    named = {k: given.get(k, getattr(TrainConfig(), k)) for k in ("task", "method", "seed")}
     folder = Path(cmd.run_dir) if cmd.run_dir else runs.run_dir(get_task(named["task"]).name, named["method"],
                                                                 named["seed"])
     runs.prepare(folder, resume=True, force=cmd.force)  # a snapshot to resume from

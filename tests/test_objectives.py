@@ -62,7 +62,7 @@ def test_a_misspelt_weight_field_is_refused_not_trained_at_a_default(monkeypatch
     typo = Objective("typo", "tmi_wieght", second_view=False, dynamics=False,
                      make_head=lambda latent, embed: None, loss=lambda head, x: x.z1.sum())
     with pytest.raises(UsageError, match="objective 'typo': weight_field 'tmi_wieght' is not a TrainConfig field"):
-        check_objectives({"typo": typo})  # what importing cody_tools.config runs on the built-in objectives
+        check_objectives({"typo": typo})  # what importing cody_tools.methods runs on the built-in objectives
     monkeypatch.setitem(OBJECTIVES, "typo", typo)
     monkeypatch.setitem(METHODS, "typo-method", MethodSpec("typo-method", ("typo",), False, "a misspelt weight"))
     with pytest.raises(UsageError, match="tmi_wieght"):

@@ -10,8 +10,8 @@ PACKAGE = Path(__file__).resolve().parent.parent / "cody_tools"
 # lower layers first; a module may import its own layer and those below, never one above
 LAYERS = (
     ("errors", "fileio", "version", "options", "seeding", "device", "progress", "palette", "metrics", "paper"),
-    ("envs", "runs", "networks", "augment", "replay", "config", "methods", "losses"),
-    ("checkpoints", "external", "agent", "episodes", "media"),
+    ("tasks", "method_table", "envs", "networks", "augment", "replay", "config", "methods", "losses"),
+    ("checkpoints", "runs", "external", "agent", "episodes", "media"),  # runs reads a checkpoint's format
     ("encoders",),
 )
 TOP = len(LAYERS)  # every other module: the commands' library code, analysis, viewer, gym

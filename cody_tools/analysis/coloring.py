@@ -4,12 +4,15 @@ state variable of the task's MuJoCo model (``qpos[i]`` / ``qvel[i]``, or its nam
 from __future__ import annotations
 
 import re
+from typing import TYPE_CHECKING
 
-import numpy as np
-
-from ..envs import TASKS, get_task, model_joints
 from ..errors import UsageError
-from .rollouts import Rollouts
+from ..tasks import TASKS, get_task
+
+if TYPE_CHECKING:  # the names and checks below are read by the command line, which imports no numpy
+    import numpy as np
+
+    from .rollouts import Rollouts
 
 COLORINGS = ("reward", "step", "episode", "action", "qvel")
 LABELS = {"reward": "reward", "step": "step in episode", "episode": "episode",
@@ -42,7 +45,11 @@ def domain_joints(domain: str) -> tuple[tuple[str, str], ...]:
     Raises:
         UsageError: a domain whose model has a free or ball joint (no per-joint feature).
     """
-    return DOMAIN_JOINTS[domain] if domain in DOMAIN_JOINTS else model_joints(domain)
+    if domain in DOMAIN_JOINTS:
+        return DOMAIN_JOINTS[domain]
+    from ..envs import model_joints  # compiles the model (dm_control)
+
+    return model_joints(domain)
 
 
 def state_colorings(domain: str) -> dict[str, tuple[str, int]]:
@@ -131,6 +138,8 @@ def color_values(rollouts: Rollouts, coloring: str, task: str | None = None) -> 
     Raises:
         UsageError: a colouring the task does not have.
     """
+    import numpy as np
+
     if coloring == "reward":
         return rollouts.rewards.astype(np.float64)
     if coloring == "step":

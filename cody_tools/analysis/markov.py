@@ -23,12 +23,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import UsageError
+from .markov_config import HISTORIES  # the default history lengths: an option of `cody markov`
 from .regress import MODELS, check_model, fit_predict_cv
 from .resample import (BOOTSTRAP, MIN_INTERVAL_EPISODES, Interval, Residuals, Split, Statistic, difference,
                        pooled, resample_weights)
 
 TEST_FRACTION = 1 / 3
-HISTORIES = (1, 2, 4)
 ORACLE, ACTIONS_ONLY = "true state s_t (oracle)", "actions only (no latent)"
 MAX_LATENT_DIMS = 256   # wider latents: their leading principal components (docs/performance.md has the costs)
 _EPS = 1e-12

@@ -25,8 +25,8 @@ from ..errors import CheckpointError, CheckpointWarning, UsageError
 from ..fileio import atomic_write_bytes, file_digest
 from ..progress import StepProgress
 from ..runs import POLICY, encoder_file, policy_file, rollout_cache_dir
+from .rollout_options import POLICIES, check_policy, default_workers  # noqa: F401 (re-exported)
 
-POLICIES = ("trained", "random")
 CACHE_VERSION = 2  # 2: each episode seeded on its own (episode_seeds)
 
 
@@ -59,15 +59,6 @@ class Rollouts:
     def from_npz(cls, path: Path) -> "Rollouts":
         with np.load(path, allow_pickle=False) as data:
             return cls(**{f.name: data[f.name] for f in fields(cls)})
-
-
-def check_policy(policy: str | None) -> None:
-    """Refuse a ``--policy`` that is neither trained, random nor a policy.pt (or its run folder)."""
-    if policy is None or policy in POLICIES:
-        return
-    if not policy_file(policy).is_file():
-        raise UsageError(f"--policy {policy}: not 'trained', 'random', or an existing policy.pt or "
-                         "run folder holding one")
 
 
 def resolve_policy(encoder_path: Path, policy: str | None) -> Path | None:
@@ -168,13 +159,6 @@ def cache_path(encoder: Path | EncoderSource, policy: Path | LoadedPolicy | None
 
 Act = Callable[[np.ndarray], np.ndarray]
 _WORKER: dict[str, Any] = {}  # a worker process's encoder, actions and environment (_init_worker)
-
-
-def default_workers() -> int:
-    """The default number of rollout worker processes: the CPU cores this process may run on."""
-    if hasattr(os, "sched_getaffinity"):
-        return len(os.sched_getaffinity(0))
-    return os.cpu_count() or 1
 
 
 def check_workers(workers: int) -> None:

@@ -41,7 +41,7 @@ class Objective:
         name: the key in method tables, metrics (``losses/<name>``) and checkpoints.
         weight_field: the TrainConfig field holding its weight, or None for a fixed
             ``default_weight``. A name that is not a TrainConfig field is refused when
-            ``cody_tools.config`` is imported (built-in objectives) or when an agent is built.
+            ``cody_tools.methods`` is imported (built-in objectives) or when an agent is built.
         second_view: needs ``z2``, the target encoder's latent of a second random shift.
         dynamics: needs the action encoder psi and transition model g (``c``, ``zhat1``).
         make_head: ``(latent_dim, action_embed_dim) -> module`` holding the objective's own

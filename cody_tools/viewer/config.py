@@ -4,11 +4,13 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..analysis.rollouts import check_policy, default_workers
+from ..analysis.coloring import COLORINGS, check_coloring, state_help
+from ..analysis.rollout_options import check_policy, default_workers
 from ..errors import UsageError
 from ..options import check_fields, option
-from ..analysis.coloring import COLORINGS, check_coloring, state_help
-from .projection import PROJECTIONS
+
+# the 3-D projections of the latents (projection.project computes them)
+PROJECTIONS = ("tsne", "pca")
 
 
 @dataclass

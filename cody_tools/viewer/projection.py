@@ -5,8 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..errors import UsageError
-
-PROJECTIONS = ("tsne", "pca")
+from .config import PROJECTIONS
 EXACT_TSNE_MAX = 300
 
 

@@ -1,0 +1,68 @@
+"""The options of ``markov_run.run_markov`` (and `cody markov`), free of torch and numpy so the
+command line reads them without importing the measurement or the rollout code."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from ..errors import UsageError
+from ..options import SEED, check_fields, option
+from .rollout_options import check_policy, default_workers
+
+HISTORIES = (1, 2, 4)   # past steps of the history regressors by default (markov.measure's too)
+PAIRS = ("first", "all")
+
+
+def _models() -> tuple[str, ...]:
+    from .regress import MODELS  # read when a value is checked (regress imports numpy)
+
+    return MODELS
+
+
+def parse_histories(text: str) -> list[int]:
+    """``1,2,4`` -> [1, 2, 4]; UsageError naming the bad item."""
+    out = []
+    for item in (x.strip() for x in str(text).split(",")):
+        if not item.lstrip("-").isdigit():
+            raise UsageError(f"--history {text}: '{item}' is not a whole number; give e.g. 1,2,4")
+        out.append(int(item))
+    return out
+
+
+@dataclass
+class MarkovConfig:
+    """Options of ``run_markov`` (and `cody markov`)."""
+
+    checkpoints: list[str] = option(..., "encoder.pt files (or run folders); one task or several.", argument=True,
+                                    path="in")
+    episodes: int = option(30, "Episodes to roll out; a third are held out for the metrics (30: 10 held out; "
+                           "too few held out print no interval, and the run says how many episodes give one). "
+                           "A cartpole episode takes about 5 s on 2 CPU cores, a walker one about 20 s.",
+                           low=3, high=10_000)
+    history: list[int] = option(list(HISTORIES), "Past steps the history regressors see, comma-separated; "
+                                "each gives a history gain, the self-prediction columns use the longest.",
+                                parse=parse_histories, low=1)
+    model: str = option("ridge", "Regressor: ridge (a penalty per target by grouped CV over episodes) or mlp "
+                        "(early stopping on held-out episodes). Probes are ridge.", choices=_models)
+    splits: int = option(1, "Episode splits to repeat the measurement on (seeds seed..seed+N-1): the "
+                         "mean over splits, their spread, and an interval pooling every split's resamples.",
+                         low=1, high=100)
+    pairs: str = option("first", "Paired differences: first (the first checkpoint minus each other one) or all "
+                        "(every earlier minus every later one).", choices=lambda: PAIRS)
+    policy: str | None = option(None, "What acts in the rollouts: random, trained (the first checkpoint's "
+                                "policy.pt), or a policy.pt / run folder. Default: random when several "
+                                "checkpoints are compared (no compared encoder drives the actions), the "
+                                "checkpoint's own policy when it is alone.", check=check_policy)
+    seed: int = option(0, "Seed of rollouts, split and bootstrap.", **SEED)
+    workers: int = option(default_workers(), "Worker processes that roll out episodes (default: the cores "
+                          "available); the rollouts are the same for any count.", low=1, high=256)
+    out: str | None = option(None, "Output folder (default: <first run folder>/analysis).", path="out")
+    show_progress: bool = option(True, "Show a progress bar while rolling out.", cli=False)
+
+    def validate(self) -> None:
+        """Raise UsageError on the first bad option."""
+        check_fields(self)  # each option's declared rule (options.py)
+        if not self.checkpoints:
+            raise UsageError("give at least one checkpoint")
+        if not self.history:
+            raise UsageError("--history needs at least one number of past steps, e.g. --history 1,2,4")
