@@ -2,7 +2,8 @@
 
 ``option(default, help)`` is a dataclass field whose metadata the command line reads
 (``cli/common.py``: ``config_command``), so a command's options, defaults and help are written
-once, in its config dataclass.
+once, in its config dataclass. ``check_fields`` checks each field's declared type (for Python
+callers: the command line converts its text first) and its rule.
 """
 
 from __future__ import annotations
@@ -10,6 +11,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import math
+import os
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
@@ -71,8 +73,9 @@ RULES = ("low", "high", "above", "choices", "check", "path", "empty_ok")
 
 
 def flag_name(f: dataclasses.Field) -> str:
-    """The option as the command line writes it: ``--batch-size`` (an argument: its field name)."""
-    if f.metadata.get("argument"):
+    """The option as the command line writes it: ``--batch-size`` (an argument, or a field the
+    command line does not set: its field name)."""
+    if f.metadata.get("argument") or not f.metadata.get("cli", True):
         return f.name
     return "--" + (f.metadata.get("flag") or f.name).split("|")[0].replace("_", "-")
 
@@ -115,11 +118,81 @@ def _bad(f: dataclasses.Field, value: Any) -> bool:
     return False
 
 
-def check_value(f: dataclasses.Field, value: Any) -> None:
-    """Raise UsageError, one line naming the option, when ``value`` breaks the field's rule.
+# what each declared type takes (an int is a number too; a bool is neither: see _fits)
+_TYPES: dict[str, tuple[type, ...]] = {"int": (int,), "float": (int, float), "bool": (bool,), "str": (str,),
+                                       "dict": (dict,)}
+_NAMES = {"int": "a whole number (int)", "float": "a number (int or float)", "bool": "True or False (a bool)",
+          "str": "a string", "dict": "a dict"}
+_PLURALS = {"int": "whole numbers (int)", "float": "numbers", "bool": "bools", "str": "strings", "dict": "dicts"}
 
-    ``None`` (an optional option not given) passes; a list is checked element by element.
+
+def _declared(f: dataclasses.Field) -> list[str]:
+    """The alternatives of a field's declared type: ``int | None`` -> ``["int", "None"]``."""
+    text = f.type if isinstance(f.type, str) else (
+        f.type.__name__ if isinstance(f.type, type) else str(f.type).replace("typing.", ""))
+    parts, depth, start = [], 0, 0
+    for i, ch in enumerate(text + "|"):
+        depth += (ch == "[") - (ch == "]")
+        if ch == "|" and depth == 0:
+            parts.append(text[start:i].strip())
+            start = i + 1
+    return parts
+
+
+def _fits(kinds: list[str], value: Any) -> bool | None:
+    """Whether ``value`` is one of the declared ``kinds``; None for a kind this does not know
+    (left unchecked). ``bool`` is not an int here, though Python makes it one."""
+    for kind in kinds:
+        base, _, inner = kind.partition("[")
+        if kind == "Any" or (kind == "None" and value is None):
+            return True
+        if base == "list" and inner:
+            if isinstance(value, list) and all(_fits([inner[:-1]], v) is not False for v in value):
+                return True
+        elif base in _TYPES:
+            if isinstance(value, _TYPES[base]) and not (isinstance(value, bool) and base != "bool"):
+                return True
+        elif kind != "None":
+            return None
+    return False
+
+
+def _kinds_text(kinds: list[str]) -> str:
+    words = []
+    for kind in kinds:
+        base, _, inner = kind.partition("[")
+        if base == "list" and inner:
+            words.append("a list of " + _PLURALS.get(inner[:-1], inner[:-1]))
+        elif kind != "None":
+            words.append(_NAMES.get(base, base))
+    return " or ".join(words) + (" or None" if "None" in kinds else "")
+
+
+def check_type(f: dataclasses.Field, value: Any) -> None:
+    """Raise UsageError, one line naming the option, when ``value`` is not of the field's declared
+    type (``int``, ``float``, ``bool``, ``str``, ``dict``, ``list[...]``, each ``| None``).
+
+    A bool is not an int, an int is a float; ``X | None`` takes None; ``list[str]`` wants a list
+    of str. The command line converts its text before this (typer), so it is for Python callers.
     """
+    kinds = _declared(f)
+    if _fits(kinds, value) is not False:
+        return
+    what = type(value).__name__
+    if isinstance(value, list) and kinds[0].startswith("list["):
+        wrong = [v for v in value if _fits([kinds[0][5:-1]], v) is False]
+        what = f"{wrong[0]!r} is {type(wrong[0]).__name__}"
+    hint = "; give str(path)" if isinstance(value, os.PathLike) and f.metadata.get("path") else ""
+    raise UsageError(f"{flag_name(f)} must be {_kinds_text(kinds)}, got {value!r} ({what}){hint}")
+
+
+def check_value(f: dataclasses.Field, value: Any) -> None:
+    """Raise UsageError, one line naming the option, when ``value`` is not of the field's declared
+    type (``check_type``) or breaks its rule.
+
+    ``None`` (an optional option not given) passes the rule; a list is checked element by element.
+    """
+    check_type(f, value)
     values = value if isinstance(value, (list, tuple)) else [value]
     for v in values:
         if v is None:

@@ -3,7 +3,8 @@
 The cases come from the config dataclasses (each field's type and declared rule, options.py), so
 a new option is walked without touching this file. Each case must exit 2 with one line on stderr
 that names the option, before any work starts: the config's ``validate`` is wrapped to stop the
-command right after it, and a case that gets there was let through.
+command right after it, and a case that gets there was let through. The same configs built in
+Python get each field a value of another type than it declares (the Python walk, at the end).
 """
 
 from __future__ import annotations
@@ -17,6 +18,7 @@ import pytest
 from cli.common import _annotation
 from cli.main import app, run
 from cody_tools.config import TrainConfig
+from cody_tools.errors import UsageError
 from cody_tools.options import flag_name
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -192,3 +194,71 @@ def test_inspect_refuses_an_empty_and_a_missing_path(capsys: pytest.CaptureFixtu
     for value in ("", str(ROOT / "no-such-file.pt")):
         code, lines = _outcome(["inspect", value], capsys)
         assert code == 2 and len(lines) == 1 and lines[0].startswith("error: "), (value, code, lines)
+
+
+# Python callers ---------------------------------------------------------------------------------
+# the same configs built in Python, where no command line converts the text first: every field
+# (those the command line does not set too) given a value of another type than it declares
+
+# what each config needs besides its defaults to pass validation
+REQUIRED: dict[str, dict[str, Any]] = {
+    "ReportConfig": {"root": RESULTS}, "SweepConfig": {"tasks": ["cartpole-swingup"], "methods": ["cody"]},
+    "TransferConfig": {"src": "cartpole-balance", "dst": "cartpole-swingup"}, "VideoConfig": {"checkpoint": CODY},
+    "TsneConfig": {"checkpoint": CODY}, "MarkovConfig": {"checkpoints": [CODY]}, "BrowseConfig": {"checkpoints": [CODY]},
+    "EvaluateConfig": {"checkpoint": CODY}, "GymConfig": {"env_id": "cody/cartpole-swingup-v0"},
+}
+# a value of each declared type but the one named (bool is no int, and an int no bool)
+WRONG: dict[str, list[Any]] = {
+    "int": ["3", True, 2.5, None], "float": ["0.5", True, None], "bool": [1, "yes", None], "str": [3, Path("x"), None],
+    "list[str]": ["a", [3], ("a",), None], "list[int]": ["1", ["1"], [True], None], "dict": [[], None],
+}
+
+
+def _configs() -> list[type]:
+    found = {getattr(cb, "config_class", None) for cb in _commands().values()}
+    return sorted((c for c in found | {TrainConfig} if c is not None), key=lambda c: c.__name__)
+
+
+def _type_cases() -> list[tuple[type, dataclasses.Field, Any]]:
+    out = []
+    for cls in _configs():
+        for f in dataclasses.fields(cls):
+            declared = [k.strip() for k in str(f.type).split("|")]
+            base = declared[0].split("[", 1)[0] if declared[0].startswith("dict") else declared[0]
+            assert base in WRONG, f"{cls.__name__}.{f.name}: no wrong values for its type {f.type}"
+            out += [(cls, f, v) for v in WRONG[base] if not (v is None and "None" in declared)]
+    return out
+
+
+TYPE_CASES = _type_cases()
+
+
+def test_the_type_walk_covers_every_config() -> None:
+    assert {c for c, _, _ in TYPE_CASES} == set(_configs())
+    assert len(TYPE_CASES) > 300, len(TYPE_CASES)
+
+
+@pytest.mark.parametrize("cls", _configs(), ids=lambda c: c.__name__)
+def test_each_config_passes_as_built(cls: type) -> None:
+    cls(**REQUIRED.get(cls.__name__, {})).validate()  # else a type case could fail for another reason
+
+
+@pytest.mark.parametrize("case", TYPE_CASES, ids=[f"{c.__name__}-{f.name}-{v!r}" for c, f, v in TYPE_CASES])
+def test_a_value_of_another_type_is_refused_in_one_line(case: tuple[type, dataclasses.Field, Any]) -> None:
+    cls, f, value = case
+    cfg = dataclasses.replace(cls(**REQUIRED.get(cls.__name__, {})), **{f.name: value})
+    with pytest.raises(UsageError) as err:
+        cfg.validate()
+    message = str(err.value)
+    assert "\n" not in message, message
+    assert message.startswith(f"{flag_name(f)} must be "), message
+    assert f"got {value!r}" in message, message
+
+
+def test_an_int_is_a_number_and_none_is_an_optional_value() -> None:
+    TrainConfig(discount=1, tmi_weight=100, actor_log_std_max=2).validate()
+    cli = {c.__name__: c for c in _configs()}
+    cli["GymConfig"]("cody/cartpole-swingup-v0", frame_stack=None, camera_id=None).validate()
+    cli["SweepConfig"](["cartpole-swingup"], ["cody"], steps=None, gpus_per_run=1, cpus_per_run=2).validate()
+    with pytest.raises(UsageError, match=r"^--batch-size must be a whole number \(int\), got '64' \(str\)$"):
+        cli["SweepConfig"](["cartpole-swingup"], ["cody"], overrides={"batch_size": "64"}).validate()
