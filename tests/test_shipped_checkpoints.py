@@ -23,7 +23,10 @@ from cody_tools.methods import METHODS
 from cody_tools.errors import CheckpointError
 from cody_tools.evaluate import EvaluateConfig, policy_returns
 from cody_tools.runs import parse_run_name
-from helpers import one_line_error
+from helpers import f32_tol, one_line_error
+
+# float32 rounding through the encoder (its longest sum 35*35*32, 6 layers) and 3 layers of heads
+OUTPUT_TOL = f32_tol(35 * 35 * 32, layers=9)
 from shipped_reference import load_reference, outputs
 
 ROOT = Path(__file__).resolve().parent.parent / "checkpoints"
@@ -147,18 +150,16 @@ def test_shipped_files_are_sealed_and_hold_the_payloads_they_held_before(name, r
 
 @pytest.mark.parametrize("name", SHIPPED)
 def test_shipped_checkpoints_compute_what_they_computed_before_sealing(name, reference):
-    """Latents, deterministic actions and CoDy's predicted next latents of the recorded inputs,
-    bit for bit where the kernels are the reference's (same torch, same CPU capability)."""
+    """Latents, deterministic actions and CoDy's predicted next latents of the recorded inputs.
+
+    Within float32's rounding, not bit for bit: another CPU's kernels (another blocking of the same
+    ISA, too) sum in another order. The weights themselves are compared exactly by the payload test
+    above; on the machine that sealed them the outputs were bit-equal."""
     now = outputs(ROOT / name)
     recorded = reference["checkpoints"][name]["outputs"]
     assert sorted(now) == sorted(recorded)
-    same_kernels = (reference["torch"], reference["cpu_capability"]) == \
-        (torch.__version__, torch.backends.cpu.get_cpu_capability())
     for key, value in now.items():
-        if same_kernels:
-            np.testing.assert_array_equal(value, recorded[key], err_msg=f"{name}: {key}")
-        else:  # other kernels round float32 sums in another order; the payload test is exact anyway
-            np.testing.assert_allclose(value, recorded[key], rtol=1e-5, atol=1e-6, err_msg=f"{name}: {key}")
+        np.testing.assert_allclose(value, recorded[key], rtol=OUTPUT_TOL, atol=OUTPUT_TOL, err_msg=f"{name}: {key}")
 
 
 @pytest.mark.parametrize("name", SHIPPED)
