@@ -8,7 +8,9 @@ import numpy as np
 import pytest
 import torch
 
-from helpers import TINY_NETS
+from helpers import TINY_NETS, TINY_TOL, f32_tol
+
+ACT_TOL = f32_tol(35 * 35 * 8, layers=9)  # the tiny encoder's rounding, then the actor's 3 layers
 
 import cody_tools
 from cody_tools.agent import Agent
@@ -70,8 +72,8 @@ def test_encode_equals_agent_encoder_with_batching(files, agent):
     obs = pixels(5)
     out = loaded.encode(obs, batch_size=2)  # 3 chunks: 2, 2, 1
     assert out.dtype == np.float32 and out.shape == (5, 16)
-    np.testing.assert_allclose(out, reference_latents(agent, obs), rtol=1e-5, atol=1e-6)
-    np.testing.assert_allclose(loaded.encode(obs), out, rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(out, reference_latents(agent, obs), rtol=TINY_TOL, atol=TINY_TOL)
+    np.testing.assert_allclose(loaded.encode(obs), out, rtol=TINY_TOL, atol=TINY_TOL)  # other batches
 
 
 def test_encode_accepts_torch_tensor(files, agent):
@@ -79,7 +81,7 @@ def test_encode_accepts_torch_tensor(files, agent):
     obs = pixels(3, seed=1)
     out = loaded.encode(torch.from_numpy(obs))
     assert isinstance(out, np.ndarray) and out.dtype == np.float32
-    np.testing.assert_allclose(out, reference_latents(agent, obs), rtol=1e-5, atol=1e-6)
+    np.testing.assert_allclose(out, reference_latents(agent, obs), rtol=TINY_TOL, atol=TINY_TOL)
 
 
 @pytest.mark.parametrize("shape", [(9, 84, 84), (2, 3, 84, 84), (2, 9, 64, 64), (1, 2, 9, 84, 84)])
@@ -106,7 +108,7 @@ def test_load_policy_acts_like_agent(files, agent):
     assert policy.meta["format"] == POLICY_FORMAT and policy.meta["action_dim"] == 2
     assert not policy.encoder.training and not policy.actor.training
     for obs in pixels(3, seed=2):
-        np.testing.assert_allclose(policy.act(obs), agent.act(obs, deterministic=True), rtol=1e-5, atol=1e-6)
+        np.testing.assert_allclose(policy.act(obs), agent.act(obs, deterministic=True), rtol=ACT_TOL, atol=ACT_TOL)
 
 
 # refusals -------------------------------------------------------------------------------------------

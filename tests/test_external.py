@@ -16,7 +16,7 @@ from cody_cli.main import app
 from cody_tools.errors import CheckpointError, UsageError
 from cody_tools.encoders import open_encoder, resolve
 from cody_tools.external import export_encoder, load_external
-from helpers import one_line_error
+from helpers import DRQ_TOL, one_line_error
 
 runner = CliRunner()
 SHIPPED_CODY = Path(__file__).resolve().parent.parent / "checkpoints" / "cartpole-balance-cody"
@@ -91,7 +91,7 @@ def test_encode_adapts_cody_observations_to_what_the_encoder_declares(exported):
     torch.manual_seed(0)
     with torch.no_grad():
         expected = DrQStyleEncoder().eval()(x).numpy()
-    np.testing.assert_allclose(z, expected, atol=1e-5)
+    np.testing.assert_allclose(z, expected, atol=DRQ_TOL)  # float32 sums in another order
 
 
 def test_bgr_and_uint8_inputs(tmp_path):
@@ -198,7 +198,7 @@ def test_transfer_trains_heads_on_the_frozen_external_encoder(exported, tmp_path
     ext = load_external(exported)
     obs = np.stack([o for o, _ in encoded])
     # float32 conv in other batch sizes: equal to rounding (1e-6 seen with one thread)
-    np.testing.assert_allclose(np.stack([z for _, z in encoded]), ext.encode(obs), rtol=1e-5, atol=1e-5)
+    np.testing.assert_allclose(np.stack([z for _, z in encoded]), ext.encode(obs), rtol=DRQ_TOL, atol=DRQ_TOL)
     snap = load_snapshot(run / "snapshot.pt")
     cached = torch.cat(list(snap["replay"]["latent"])).numpy()
     np.testing.assert_array_equal(cached, np.stack([z for _, z in encoded]))
@@ -212,7 +212,8 @@ def test_transfer_trains_heads_on_the_frozen_external_encoder(exported, tmp_path
     assert not (run / "encoder.pt").exists()
     policy = load_policy(run / "policy.pt")
     assert policy.meta["arch"]["type"] == "external" and policy.act(obs[0]).shape == (1,)
-    np.testing.assert_allclose(policy.encoder(torch.as_tensor(obs[:3])).numpy(), ext.encode(obs[:3]), rtol=1e-5)
+    np.testing.assert_allclose(policy.encoder(torch.as_tensor(obs[:3])).numpy(), ext.encode(obs[:3]), rtol=DRQ_TOL,
+                               atol=DRQ_TOL)
 
 
 def test_transfer_refuses_what_an_external_encoder_cannot_do(exported, tmp_path):
