@@ -7,6 +7,7 @@ encoder's latent: ``d`` tanh features of the state with a little noise, as float
 JSON object (``--out`` also writes it): per size the seconds of ``measure`` (one encoder, the
 references, ``--splits`` splits, 1,000 bootstrap resamples), the peak RSS and the RSS before it.
 ``--max-dims 0`` measures the latent as it is, without the PCA above the limit.
+``--fit ridge,5125,5`` times one regressor alone instead (inputs, targets; 20 training episodes).
 """
 
 from __future__ import annotations
@@ -75,6 +76,24 @@ def one(dims: int, args: argparse.Namespace) -> dict:
             "history_gain": round(row[f"history_gain_h{m.histories[-1]}"].value, 4)}
 
 
+def one_fit(spec: str) -> dict:
+    """One ridge or MLP fit on 20 training episodes of cartpole's h=4 transitions, then a
+    prediction of 1,250 rows: its seconds and this process's peak RSS."""
+    from cody_tools.analysis.regress import mlp_grouped, ridge_grouped
+
+    model, inputs, targets = spec.split(",")
+    rng = np.random.default_rng(0)
+    rows, p, t = 20 * (125 - 4), int(inputs), int(targets)
+    s = rng.normal(size=(rows, 5))
+    x = np.tanh(s @ rng.normal(size=(5, p))) + 0.1 * rng.normal(size=(rows, p))
+    y = s @ rng.normal(size=(5, t)) + 0.1 * rng.normal(size=(rows, t))
+    t0 = time.perf_counter()
+    predict = (ridge_grouped if model == "ridge" else mlp_grouped)(x, y, np.repeat(np.arange(20), rows // 20), 0)
+    predict(x[:1250])
+    return {"model": model, "inputs": p, "targets": t, "rows": rows, "seconds": round(time.perf_counter() - t0, 1),
+            "peak_mb": round(_mem_mb("VmHWM"))}
+
+
 def cpu_model() -> str:
     for line in Path("/proc/cpuinfo").read_text().splitlines():
         if line.startswith("model name"):
@@ -92,10 +111,14 @@ def main() -> None:
     parser.add_argument("--splits", type=int, default=1)
     parser.add_argument("--max-dims", type=int, default=None,
                         help="measure's max_dims (0: no reduction; default: measure's own default)")
+    parser.add_argument("--fit", default=None, help="time one regressor alone: MODEL,INPUTS,TARGETS")
     parser.add_argument("--one", type=int, default=None, help=argparse.SUPPRESS)
     parser.add_argument("--out", type=Path, default=None)
     args = parser.parse_args()
     args.history = [int(h) for h in args.history.split(",")]
+    if args.fit is not None:
+        print(json.dumps(one_fit(args.fit)))
+        return
     if args.one is not None:
         print(json.dumps(one(args.one, args)))
         return
