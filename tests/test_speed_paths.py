@@ -67,4 +67,5 @@ def test_channels_last_encoder_equals_plain_convolution():
 def test_compiled_losses_match_plain_path():
     plain, compiled = paired_losses("cody", compile=True)
     for k in plain:
-        assert compiled[k] == pytest.approx(plain[k], rel=1e-4, abs=1e-5), k
+        # compiled kernels fuse and reorder the float32 sums of the tiny nets
+        assert compiled[k] == pytest.approx(plain[k], rel=TINY_TOL, abs=TINY_TOL), k
