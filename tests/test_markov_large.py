@@ -184,3 +184,39 @@ def test_a_1024_d_latent_is_measured_in_under_2_gb():
     assert got["peak_mb"] < bound_mb, got
     assert got["reduced"]["components"] == MAX_LATENT_DIMS and 0 < got["reduced"]["explained"] <= 1
     assert np.isfinite(got["self_cmi"]) and 0 <= got["next_state_error"] < 1
+
+
+@pytest.mark.slow
+def test_cody_markov_names_the_pca_of_a_wide_external_encoder(tmp_path):
+    import torch
+    from torch import nn
+    from typer.testing import CliRunner
+
+    from cody_cli.main import app
+    from cody_tools.external import export_encoder
+
+    class Wide(nn.Module):
+        """300 tanh features of 8 x 8 pooled frames: wider than MAX_LATENT_DIMS, cheap to run."""
+
+        def __init__(self) -> None:
+            super().__init__()
+            self.pool, self.linear = nn.AdaptiveAvgPool2d(8), nn.Linear(6 * 8 * 8, 300)
+
+        def forward(self, obs: torch.Tensor) -> torch.Tensor:
+            return torch.tanh(self.linear(self.pool(obs - 0.5).flatten(1)))
+
+    torch.manual_seed(0)
+    meta = dict(name="wide", task="cartpole-balance", frame_stack=2, image_size=64, latent_dim=300,
+                input="float01", channel_order="rgb", source="tests/test_markov_large.py")
+    sidecar = export_encoder(Wide(), torch.rand(2, 6, 64, 64), meta, tmp_path / "wide.pt")
+    out = tmp_path / "markov"
+    result = CliRunner().invoke(app, ["markov", str(sidecar), "--episodes", "4", "--history", "1",
+                                      "--workers", "1", "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert "| 300 -> PCA 256 |" in result.output
+    assert "its 300-d latent is measured as its 256 leading principal components" in result.output
+    row = json.loads((out / "markov.json").read_text())["rows"][0]
+    pca = row["latent_pca"]
+    assert pca["latent_dim"] == 300 and pca["components"] == 256 and pca["fitted_on"] == "each split's training episodes"
+    assert len(pca["explained_variance"]) == 1 and 0 < pca["explained_variance"][0] <= 1
+    assert row["metrics"]["self_cmi_h1"] is not None
