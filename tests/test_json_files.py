@@ -10,7 +10,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from torch import nn
 from typer.testing import CliRunner
 
 from cody_cli.main import app
@@ -19,20 +18,11 @@ from cody_tools.encoders import describe, open_encoder
 from cody_tools.errors import CheckpointError, UsageError
 from cody_tools.external import export_encoder, load_external
 from helpers import one_line_error
+from tiny_external import TINY_META, Tiny
 
 runner = CliRunner()
 SHIPPED = Path(__file__).resolve().parent.parent / "checkpoints" / "cartpole-balance-cody"
-META = dict(name="tiny", task="cartpole-balance", frame_stack=1, image_size=16, latent_dim=4,
-            input="float01", channel_order="rgb", source="tests/test_json_files.py")
-
-
-class Tiny(nn.Module):
-    def __init__(self) -> None:
-        super().__init__()
-        self.conv = nn.Conv2d(3, 4, 16)
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.conv(obs).flatten(1)
+META = dict(TINY_META, source="tests/test_json_files.py")
 
 
 @pytest.fixture(scope="module")

@@ -9,7 +9,6 @@ from pathlib import Path
 
 import pytest
 import torch
-from torch import nn
 from typer.testing import CliRunner
 
 from cody_cli.main import app
@@ -17,18 +16,9 @@ from cody_tools.encoders import open_encoder
 from cody_tools.errors import CheckpointError
 from cody_tools.external import export_encoder, load_external
 from helpers import one_line_error
+from tiny_external import TINY_META, Tiny
 
-META = dict(name="tiny", task="cartpole-balance", frame_stack=1, image_size=16, latent_dim=4,
-            input="float01", channel_order="rgb", source="tests/test_sidecar_paths.py")
-
-
-class Tiny(nn.Module):
-    def __init__(self) -> None:
-        super().__init__()
-        self.conv = nn.Conv2d(3, 4, 16)
-
-    def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        return self.conv(obs).flatten(1)
+META = dict(TINY_META, source="tests/test_sidecar_paths.py")
 
 
 @pytest.fixture(scope="module")
