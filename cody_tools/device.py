@@ -46,3 +46,55 @@ def device_name(device: torch.device) -> str:
     except (OSError, StopIteration):
         pass
     return f"{model} ({os.cpu_count()} cores)"
+
+
+# torch's own checks of the CPU's bfloat16 paths (private functions: a torch without one says False).
+# Not torch.ops.mkldnn._is_mkldnn_bf16_supported(): it says True on AVX-512 CPUs without BF16.
+_BF16_CHECKS = {"avx512_bf16": "_is_avx512_bf16_supported", "amx_tile": "_is_amx_tile_supported"}
+
+# measured with `cody bench --batch 64` at one thread (docs/performance.md): bfloat16 autocast
+# against float32 on a 2-core Xeon without AVX512_BF16 or AMX (2026-12-16), and on an EPYC with
+# AVX512_BF16 (2026-12-22)
+SLOW_BF16_NOTE = ("bfloat16 was about 3x slower than float32 on a CPU without them (2026-12-16; 2.5-3.1x "
+                  "faster on one with AVX512_BF16): drop --amp for float32, or keep it to match runs made with it")
+
+
+def cpu_features() -> dict[str, object]:
+    """The CPU's name, torch's vector capability (``AVX512``, ``AVX2``, ...) and whether it has the
+    instructions that make bfloat16 fast (AVX512_BF16, AMX tiles), by torch's own checks."""
+    import torch
+
+    features: dict[str, object] = {"name": device_name(torch.device("cpu")),
+                                   "capability": torch.backends.cpu.get_cpu_capability()}
+    for key, fn in _BF16_CHECKS.items():
+        try:
+            features[key] = bool(getattr(torch.cpu, fn)())
+        except (AttributeError, RuntimeError):
+            features[key] = False
+    return features
+
+
+def fast_bfloat16(device: torch.device, features: dict[str, object] | None = None) -> bool:
+    """Whether bfloat16 autocast is a fast path on ``device``: a CUDA GPU, or a CPU with
+    AVX512_BF16 or AMX (``features``: ``cpu_features()``, read when not given); elsewhere it is
+    emulated and several times slower than float32."""
+    if device.type == "cuda":
+        return True
+    features = cpu_features() if features is None else features
+    return bool(features["avx512_bf16"] or features["amx_tile"])
+
+
+def amp_warning(device: torch.device) -> str | None:
+    """One line for ``--amp`` on a device where bfloat16 is slow (None where it is fast)."""
+    if fast_bfloat16(device):
+        return None
+    return (f"warning: --amp (bfloat16 autocast) on {device_name(device)}, which has neither AVX512_BF16 nor "
+            f"AMX: {SLOW_BF16_NOTE}")
+
+
+def precision_info(device: torch.device, amp: bool) -> dict[str, object]:
+    """What run_info.json records of the arithmetic a run used: its precision, the CPU's name and
+    features, and whether bfloat16 is a fast path there."""
+    features = cpu_features()
+    return {"precision": "bfloat16 autocast" if amp else "float32", "cpu": features,
+            "bfloat16_fast": fast_bfloat16(device, features)}

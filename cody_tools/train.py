@@ -19,7 +19,7 @@ from .checkpoints import (check_shapes, encoder_arch, encoder_payload, load_snap
                           snapshot_payload, stores_weights)
 from .config import (FIELD_NAMES, RESUMABLE_FIELDS, TrainConfig, config_from_dict, legacy_fields, make_config,
                      resolve_task_settings)
-from .device import device_name, resolve_device
+from .device import amp_warning, device_name, precision_info, resolve_device
 from .envs import DMCEnv, get_task, make_env
 from .errors import CheckpointError, NonFiniteLossError, UsageError, WriteFailedError
 from . import runs
@@ -388,9 +388,12 @@ def _train_locked(resolved: TrainConfig, run_dir: Path, resume: bool, force: boo
         resolved = check_resume_config(saved, resolved, legacy)
     runs.write_json(run_dir, runs.CONFIG, resolved.to_dict())
     device = resolve_device(resolved.device)
+    if resolved.amp and (warning := amp_warning(device)):
+        print(warning, file=sys.stderr)
     runs.write_json(run_dir, runs.RUN_INFO, {
         "device": str(device), "device_name": device_name(device), "torch": str(torch.__version__),
-        "cody_tools": __version__, "threads": torch.get_num_threads(), **source_commit()})
+        "cody_tools": __version__, "threads": torch.get_num_threads(), **precision_info(device, resolved.amp),
+        **source_commit()})
     trainer = Trainer(resolved, run_dir, resume, callback)
     try:
         return trainer.run()
