@@ -186,37 +186,45 @@ def test_a_1024_d_latent_is_measured_in_under_2_gb():
     assert np.isfinite(got["self_cmi"]) and 0 <= got["next_state_error"] < 1
 
 
+# runs the command in a child and prints the child's peak resident memory (this process has no other)
+PEAK_RSS_WRAPPER = ("import resource, subprocess, sys; r = subprocess.run(sys.argv[1:]); "
+                    "print('peak_kb', resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss, file=sys.stderr); "
+                    "sys.exit(r.returncode)")
+
+
 @pytest.mark.slow
-def test_cody_markov_names_the_pca_of_a_wide_external_encoder(tmp_path):
+def test_cody_markov_on_a_1024_d_external_encoder_names_the_pca_and_stays_under_2_gb(tmp_path):
     import torch
     from torch import nn
-    from typer.testing import CliRunner
 
-    from cody_cli.main import app
     from cody_tools.external import export_encoder
 
     class Wide(nn.Module):
-        """300 tanh features of 8 x 8 pooled frames: wider than MAX_LATENT_DIMS, cheap to run."""
+        """1024 tanh features of 8 x 8 pooled frames: wider than MAX_LATENT_DIMS, cheap to run."""
 
         def __init__(self) -> None:
             super().__init__()
-            self.pool, self.linear = nn.AdaptiveAvgPool2d(8), nn.Linear(6 * 8 * 8, 300)
+            self.pool, self.linear = nn.AdaptiveAvgPool2d(8), nn.Linear(6 * 8 * 8, 1024)
 
         def forward(self, obs: torch.Tensor) -> torch.Tensor:
             return torch.tanh(self.linear(self.pool(obs - 0.5).flatten(1)))
 
     torch.manual_seed(0)
-    meta = dict(name="wide", task="cartpole-balance", frame_stack=2, image_size=64, latent_dim=300,
+    meta = dict(name="wide", task="cartpole-balance", frame_stack=2, image_size=64, latent_dim=1024,
                 input="float01", channel_order="rgb", source="tests/test_markov_large.py")
     sidecar = export_encoder(Wide(), torch.rand(2, 6, 64, 64), meta, tmp_path / "wide.pt")
-    out = tmp_path / "markov"
-    result = CliRunner().invoke(app, ["markov", str(sidecar), "--episodes", "4", "--history", "1",
-                                      "--workers", "1", "--out", str(out)])
-    assert result.exit_code == 0, result.output
-    assert "| 300 -> PCA 256 |" in result.output
-    assert "its 300-d latent is measured as its 256 leading principal components" in result.output
+    out, bound_mb = tmp_path / "markov", 2048
+    result = subprocess.run([sys.executable, "-c", PEAK_RSS_WRAPPER, sys.executable, "-m", "cody_cli.main", "markov",
+                             str(sidecar), "--episodes", "4", "--history", "1", "--workers", "1", "--out", str(out)],
+                            capture_output=True, text=True, timeout=1200, cwd=ROOT,
+                            env={**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": "egl"})
+    assert result.returncode == 0, result.stdout + result.stderr
+    assert "| 1024 -> PCA 256 |" in result.stdout
+    assert "its 1024-d latent is measured as its 256 leading principal components" in result.stderr  # a note
+    peak_mb = int(result.stderr.split("peak_kb")[-1].split()[0]) / 1024
+    assert peak_mb < bound_mb, f"cody markov on a 1024-d encoder peaked at {peak_mb:.0f} MB"
     row = json.loads((out / "markov.json").read_text())["rows"][0]
     pca = row["latent_pca"]
-    assert pca["latent_dim"] == 300 and pca["components"] == 256 and pca["fitted_on"] == "each split's training episodes"
+    assert pca["latent_dim"] == 1024 and pca["components"] == 256 and pca["fitted_on"] == "each split's training episodes"
     assert len(pca["explained_variance"]) == 1 and 0 < pca["explained_variance"][0] <= 1
     assert row["metrics"]["self_cmi_h1"] is not None
