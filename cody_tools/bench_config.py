@@ -32,17 +32,14 @@ class BenchConfig:
     device: str = option("auto", "auto, cpu or cuda.", check=resolve_device)
     repeats: int = option(10, "Timed updates per method (after warm-up).", low=1, high=100_000)
     warmup: int = option(2, "Untimed updates per method first.", low=0, high=100_000)
-    env_steps: int = option(50, "Timed environment steps.", low=0, high=1_000_000)
+    env_steps: int = option(50, "Timed environment steps.", low=1, high=1_000_000)
     amp: bool = option(False, "bfloat16 autocast.")
     compile: bool = option(False, "torch.compile the encoders (compiles first).")
     overrides: dict[str, Any] = option({}, "TrainConfig fields for every agent.", cli=False)
 
     def validate(self) -> None:
         """Raise UsageError on the first bad option."""
-        check_fields(self)  # each option's declared rule (options.py)
-        for name in ("batch", "repeats", "env_steps"):
-            if getattr(self, name) < 1:
-                raise UsageError(f"{name} must be at least 1, got {getattr(self, name)}")
+        check_fields(self)  # each option's declared rule (options.py): batch, repeats, env_steps >= 1
         get_task(self.task)
         for m in self.methods:
             get_method(m)
