@@ -84,9 +84,10 @@ def fast_bfloat16(device: torch.device, features: dict[str, object] | None = Non
     return bool(features["avx512_bf16"] or features["amx_tile"])
 
 
-def amp_warning(device: torch.device) -> str | None:
-    """One line for ``--amp`` on a device where bfloat16 is slow (None where it is fast)."""
-    if fast_bfloat16(device):
+def amp_warning(device: torch.device, features: dict[str, object] | None = None) -> str | None:
+    """One line for ``--amp`` on a device where bfloat16 is slow (None where it is fast);
+    ``features`` as for ``fast_bfloat16``."""
+    if fast_bfloat16(device, features):
         return None
     return (f"warning: --amp (bfloat16 autocast) on {device_name(device)}, which has neither AVX512_BF16 nor "
             f"AMX: {SLOW_BF16_NOTE}")

@@ -388,12 +388,12 @@ def _train_locked(resolved: TrainConfig, run_dir: Path, resume: bool, force: boo
         resolved = check_resume_config(saved, resolved, legacy)
     runs.write_json(run_dir, runs.CONFIG, resolved.to_dict())
     device = resolve_device(resolved.device)
-    if resolved.amp and (warning := amp_warning(device)):
+    precision = precision_info(device, resolved.amp)
+    if resolved.amp and (warning := amp_warning(device, precision["cpu"])):
         print(warning, file=sys.stderr)
     runs.write_json(run_dir, runs.RUN_INFO, {
         "device": str(device), "device_name": device_name(device), "torch": str(torch.__version__),
-        "cody_tools": __version__, "threads": torch.get_num_threads(), **precision_info(device, resolved.amp),
-        **source_commit()})
+        "cody_tools": __version__, "threads": torch.get_num_threads(), **precision, **source_commit()})
     trainer = Trainer(resolved, run_dir, resume, callback)
     try:
         return trainer.run()
