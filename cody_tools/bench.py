@@ -20,7 +20,7 @@ from .bench_config import BenchConfig
 from .bench_reference import AUTHORS_PASSES, AuthorsPassesUpdate
 from .augment import random_shift
 from .config import make_config
-from .device import device_name, resolve_device
+from .device import cpu_features, device_name, fast_bfloat16, resolve_device
 from .envs import get_task, make_env
 from .errors import UsageError
 from .methods import METHODS, get_method
@@ -130,50 +130,73 @@ def run_bench(cfg: BenchConfig, progress: Callable[[str], None] | None = None) -
         sample_aug()
     sample_ms = _stats([_timed(sample_aug, device) for _ in range(cfg.repeats)])
 
-    updates: dict[str, Callable[[], Any]] = {}
+    precisions = cfg.timed_precisions()
+    updates: dict[tuple[str, str], Callable[[], Any]] = {}
     passes: dict[str, tuple[int, int, int]] = {}
-    for label, method, overrides in variants(methods, cfg.encoder_updates, cfg.reference, cfg.frozen):
-        spec = METHODS[method]
-        tcfg = make_config("paper", task=task.name, method=method, amp=cfg.amp, compile=cfg.compile,
-                           **{**cfg.overrides, **overrides})
-        if label == FROZEN:
-            agent = Agent(tcfg, obs_shape, action_dim, device)
-            batch = _latent_batch(pixel_replay.sample(cfg.batch), agent)
-        elif spec.pixels:
-            agent, batch = Agent(tcfg, obs_shape, action_dim, device), pixel_replay.sample(cfg.batch)
-        else:
-            agent = Agent(tcfg, state_shape, action_dim, device)
-            batch = _filled_replay(state_shape, np.float32, action_dim, 1, device, cfg.batch,
-                                   1000 // task.action_repeat).sample(cfg.batch)
-        step = AuthorsPassesUpdate(agent) if label == REFERENCE else agent.update
-        updates[label] = functools.partial(step, batch)
-        passes[label] = AUTHORS_PASSES if label == REFERENCE else encoder_passes(agent)
-    labels = list(updates)
-    say(f"warm-up ({cfg.warmup} updates per method)")
-    for label in labels:
+    for precision in precisions:
+        for label, method, overrides in variants(methods, cfg.encoder_updates, cfg.reference, cfg.frozen):
+            agent, batch = _agent_and_batch(cfg, task.name, method, label, overrides, precision, obs_shape,
+                                            state_shape, action_dim, device, pixel_replay)
+            step = AuthorsPassesUpdate(agent) if label == REFERENCE else agent.update
+            updates[(label, precision)] = functools.partial(step, batch)
+            passes[label] = AUTHORS_PASSES if label == REFERENCE else encoder_passes(agent)
+    keys = list(updates)
+    say(f"warm-up ({cfg.warmup} updates per method and precision)")
+    for key in keys:
         for _ in range(cfg.warmup):
-            updates[label]()
-    times: dict[str, list[float]] = {label: [] for label in labels}
+            updates[key]()
+    # round-robin over every (method, precision): machine noise hits them alike
+    times: dict[tuple[str, str], list[float]] = {key: [] for key in keys}
     for r in range(cfg.repeats):
         say(f"updates: round {r + 1}/{cfg.repeats}")
-        for label in labels:
-            times[label].append(_timed(updates[label], device))
+        for key in keys:
+            times[key].append(_timed(updates[key], device))
 
-    per_method = {label: _stats(times[label]) for label in labels}
-    base = per_method[BASELINE]["median"]
-    ref = per_method[REFERENCE]["median"] if REFERENCE in per_method else None
+    features = cpu_features() if device.type == "cpu" else None
     return {
         "task": task.name, "batch": cfg.batch, "device": str(device), "device_name": device_name(device),
         "torch": str(torch.__version__), "threads": torch.get_num_threads(),
-        "amp": cfg.amp, "compile": cfg.compile, "repeats": cfg.repeats,
+        "precisions": precisions, "amp": precisions == ["bfloat16"], "compile": cfg.compile,
+        "repeats": cfg.repeats, "cpu": features, "bfloat16_fast": fast_bfloat16(device, features),
         "sample_aug_ms": _prefixed(sample_ms, "ms"),
         "env_step_ms": {**_prefixed(env_ms, "ms"), "action_repeat": env_ms["action_repeat"]},
-        "methods": {m: {**_prefixed(s, "update_ms"), "ratio_to_pixel_sac": s["median"] / base,
-                        "ratio_to_authors_passes": s["median"] / ref if ref else None,
-                        "encoder_passes": dict(zip(("online_forward", "target_forward", "backward"),
-                                                   passes[m]))}
-                    for m, s in per_method.items()},
+        "methods": _method_figures({k: _stats(v) for k, v in times.items()}, precisions, passes),
     }
+
+
+def _agent_and_batch(cfg: BenchConfig, task: str, method: str, label: str, overrides: dict[str, Any],
+                     precision: str, obs_shape: tuple[int, ...], state_shape: tuple[int, ...],
+                     action_dim: int, device: torch.device, pixel_replay: ReplayBuffer) -> tuple[Agent, Batch]:
+    """One timed update's agent (in ``precision``) and the batch it trains on."""
+    tcfg = make_config("paper", task=task, method=method, amp=precision == "bfloat16", compile=cfg.compile,
+                       **{**cfg.overrides, **overrides})
+    if label == FROZEN:
+        agent = Agent(tcfg, obs_shape, action_dim, device)
+        return agent, _latent_batch(pixel_replay.sample(cfg.batch), agent)
+    if METHODS[method].pixels:
+        return Agent(tcfg, obs_shape, action_dim, device), pixel_replay.sample(cfg.batch)
+    agent = Agent(tcfg, state_shape, action_dim, device)
+    return agent, _filled_replay(state_shape, np.float32, action_dim, 1, device, cfg.batch,
+                                 1000 // get_task(task).action_repeat).sample(cfg.batch)
+
+
+def _method_figures(stats: dict[tuple[str, str], dict[str, float]], precisions: list[str],
+                    passes: dict[str, tuple[int, int, int]]) -> dict[str, dict[str, Any]]:
+    """Per method label: each precision's times and its ratios (to pixel-sac and to the authors'
+    passes, within that precision), the encoder passes, and float32's time over bfloat16's."""
+    out: dict[str, dict[str, Any]] = {}
+    for label in passes:
+        row: dict[str, Any] = {}
+        for p in precisions:
+            s, base = stats[(label, p)], stats[(BASELINE, p)]["median"]
+            ref = stats[(REFERENCE, p)]["median"] if (REFERENCE, p) in stats else None
+            row[p] = {**_prefixed(s, "update_ms"), "ratio_to_pixel_sac": s["median"] / base,
+                      "ratio_to_authors_passes": s["median"] / ref if ref else None}
+        if len(precisions) == 2:
+            row["bfloat16_speedup"] = row["float32"]["update_ms_median"] / row["bfloat16"]["update_ms_median"]
+        row["encoder_passes"] = dict(zip(("online_forward", "target_forward", "backward"), passes[label]))
+        out[label] = row
+    return out
 
 
 def _latent_batch(frames: Batch, agent: Agent) -> Batch:
@@ -219,21 +242,45 @@ def _prefixed(stats: dict[str, float], prefix: str) -> dict[str, float]:
 
 
 def format_table(result: dict[str, Any]) -> str:
-    """The figures of ``run_bench`` as a Markdown table plus a header line."""
-    lines = [f"device {result['device']} ({result['device_name']}), torch {result['torch']}, "
-             f"{result['threads']} threads, task {result['task']}, batch {result['batch']}, "
-             f"amp {result['amp']}, compile {result['compile']}, {result['repeats']} repeats", "",
-             "| method | update ms (median) | p25-p75 | min-max | x pixel-sac | x authors' passes "
-             "| encoder passes (online fwd, target fwd, bwd) |", "|---|---|---|---|---|---|---|"]
-    for m, s in result["methods"].items():
-        vs_ref = "" if s["ratio_to_authors_passes"] is None else f"{s['ratio_to_authors_passes']:.2f}"
-        p = s["encoder_passes"]
-        lines.append(f"| {m} | {s['update_ms_median']:.1f} | {s['update_ms_p25']:.1f}-{s['update_ms_p75']:.1f} "
-                     f"| {s['update_ms_min']:.1f}-{s['update_ms_max']:.1f} | {s['ratio_to_pixel_sac']:.2f} "
-                     f"| {vs_ref} | {p['online_forward']}, {p['target_forward']}, {p['backward']} |")
+    """The figures of ``run_bench`` as a header line and a Markdown table: one column group per
+    precision, and float32's time over bfloat16's where both were timed."""
+    precisions = result["precisions"]
+    head = (f"device {result['device']} ({result['device_name']}), torch {result['torch']}, "
+            f"{result['threads']} threads, task {result['task']}, batch {result['batch']}, "
+            f"compile {result['compile']}, {result['repeats']} repeats")
+    lines = [head, _cpu_line(result), ""]
+    cols = ["method"]
+    for p in precisions:
+        cols += [f"{p} ms (median)", "p25-p75", "x pixel-sac", "x authors' passes"]
+    if len(precisions) == 2:
+        cols.append("bfloat16 speed-up (float32 ms / bfloat16 ms)")
+    cols.append("encoder passes (online fwd, target fwd, bwd)")
+    lines += ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for m, row in result["methods"].items():
+        cells = [m]
+        for p in precisions:
+            s = row[p]
+            vs_ref = "" if s["ratio_to_authors_passes"] is None else f"{s['ratio_to_authors_passes']:.2f}"
+            cells += [f"{s['update_ms_median']:.1f}", f"{s['update_ms_p25']:.1f}-{s['update_ms_p75']:.1f}",
+                      f"{s['ratio_to_pixel_sac']:.2f}", vs_ref]
+        if "bfloat16_speedup" in row:
+            cells.append(f"{row['bfloat16_speedup']:.2f}")
+        p = row["encoder_passes"]
+        cells.append(f"{p['online_forward']}, {p['target_forward']}, {p['backward']}")
+        lines.append("| " + " | ".join(cells) + " |")
     sa, env = result["sample_aug_ms"], result["env_step_ms"]
     lines += ["", f"replay sample + augmentation (obs and next_obs): {sa['ms_median']:.1f} ms median "
               f"({sa['ms_p25']:.1f}-{sa['ms_p75']:.1f})",
               f"env step (action repeat {env['action_repeat']}, rendering included): "
               f"{env['ms_median']:.1f} ms median ({env['ms_p25']:.1f}-{env['ms_p75']:.1f})"]
     return "\n".join(lines)
+
+
+def _cpu_line(result: dict[str, Any]) -> str:
+    """Whether the device has a fast bfloat16 path, and on a CPU which instructions said so."""
+    cpu = result.get("cpu")
+    if cpu is None:
+        return f"bfloat16 fast path: {'yes' if result['bfloat16_fast'] else 'no'}"
+    has = [name for name, key in (("AVX512_BF16", "avx512_bf16"), ("AMX", "amx_tile")) if cpu[key]]
+    verdict = ("yes (" + ", ".join(has) + ")") if has else "no (neither AVX512_BF16 nor AMX: bfloat16 is emulated)"
+    return f"cpu {cpu['name']}, vector capability {cpu['capability']}; bfloat16 fast path: {verdict}"

@@ -13,6 +13,9 @@ from .method_table import METHODS, get_method
 from .options import check_fields, option
 from .tasks import get_task, task_names
 
+# what --precisions names: float32, and bfloat16 autocast (`cody train --amp`)
+PRECISIONS = ("float32", "bfloat16")
+
 
 @dataclass
 class BenchConfig:
@@ -33,16 +36,25 @@ class BenchConfig:
     repeats: int = option(10, "Timed updates per method (after warm-up).", low=1, high=100_000)
     warmup: int = option(2, "Untimed updates per method first.", low=0, high=100_000)
     env_steps: int = option(50, "Timed environment steps.", low=1, high=1_000_000)
-    amp: bool = option(False, "bfloat16 autocast.")
+    precisions: list[str] = option(list(PRECISIONS), "Comma-separated precisions to time side by side: float32, "
+                                   "bfloat16 (autocast, the training's --amp).", comma_list=True,
+                                   choices=lambda: PRECISIONS)
+    amp: bool = option(False, "Time bfloat16 only (the same as --precisions bfloat16).")
     compile: bool = option(False, "torch.compile the encoders (compiles first).")
     overrides: dict[str, Any] = option({}, "TrainConfig fields for every agent.", cli=False)
 
     def validate(self) -> None:
         """Raise UsageError on the first bad option."""
         check_fields(self)  # each option's declared rule (options.py): batch, repeats, env_steps >= 1
+        if not self.precisions:
+            raise UsageError(f"--precisions needs at least one of: {', '.join(PRECISIONS)}")
         get_task(self.task)
         for m in self.methods:
             get_method(m)
         for u in self.encoder_updates:
             if u not in ENCODER_UPDATES:
                 raise UsageError(f"unknown encoder update '{u}'; choose from: {', '.join(ENCODER_UPDATES)}")
+
+    def timed_precisions(self) -> list[str]:
+        """The precisions to time, in order: bfloat16 alone with ``amp``."""
+        return ["bfloat16"] if self.amp else list(dict.fromkeys(self.precisions))

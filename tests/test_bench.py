@@ -15,18 +15,28 @@ def test_bench_json_has_every_field():
                                       "--methods", "cody,state-sac"])
     assert result.exit_code == 0, result.output
     data = json.loads(result.stdout)
-    for key in ["task", "batch", "device", "device_name", "torch", "threads", "amp", "compile",
-                "repeats", "sample_aug_ms", "env_step_ms", "methods"]:
+    for key in ["task", "batch", "device", "device_name", "torch", "threads", "precisions", "amp", "compile",
+                "repeats", "cpu", "bfloat16_fast", "sample_aug_ms", "env_step_ms", "methods"]:
         assert key in data, key
     assert data["device"] == "cpu" and data["batch"] == 4
+    # float32 and bfloat16 side by side by default, each with its own ratios
+    assert data["precisions"] == ["float32", "bfloat16"] and data["amp"] is False
+    assert set(data["cpu"]) >= {"name", "capability", "avx512_bf16", "amx_tile"}
+    assert data["bfloat16_fast"] == bool(data["cpu"]["avx512_bf16"] or data["cpu"]["amx_tile"])
     assert set(data["methods"]) == {"cody", "cody[joint]", "cody[authors' passes]", "state-sac", "pixel-sac",
                                     "transfer[frozen, cached latents]"}
-    for stats in data["methods"].values():
-        for k in ["update_ms_median", "update_ms_p25", "update_ms_p75", "update_ms_min",
-                  "update_ms_max", "ratio_to_pixel_sac", "ratio_to_authors_passes"]:
-            assert stats[k] > 0, k
-    assert data["methods"]["pixel-sac"]["ratio_to_pixel_sac"] == 1.0
-    assert data["methods"]["cody[authors' passes]"]["ratio_to_authors_passes"] == 1.0
+    for row in data["methods"].values():
+        for precision in ("float32", "bfloat16"):
+            for k in ["update_ms_median", "update_ms_p25", "update_ms_p75", "update_ms_min",
+                      "update_ms_max", "ratio_to_pixel_sac", "ratio_to_authors_passes"]:
+                assert row[precision][k] > 0, (precision, k)
+        speedup = row["float32"]["update_ms_median"] / row["bfloat16"]["update_ms_median"]
+        assert abs(row["bfloat16_speedup"] - speedup) < 1e-9
+    for precision in ("float32", "bfloat16"):
+        assert data["methods"]["pixel-sac"][precision]["ratio_to_pixel_sac"] == 1.0
+        assert data["methods"]["cody[authors' passes]"][precision]["ratio_to_authors_passes"] == 1.0
+        cody, base = data["methods"]["cody"][precision], data["methods"]["pixel-sac"][precision]
+        assert abs(cody["ratio_to_pixel_sac"] - cody["update_ms_median"] / base["update_ms_median"]) < 1e-3
     passes = {m: tuple(s["encoder_passes"].values()) for m, s in data["methods"].items()}
     assert passes == {"cody": (1, 2, 2), "cody[joint]": (1, 2, 1), "cody[authors' passes]": (3, 3, 2),
                       "pixel-sac": (1, 1, 1), "state-sac": (0, 0, 0), "transfer[frozen, cached latents]": (0, 0, 0)}
@@ -58,6 +68,24 @@ def test_authors_passes_reference_makes_the_passes_it_claims(monkeypatch):
     agent.update(Batch(obs, torch.zeros(4, 2), torch.zeros(4, 1), torch.ones(4, 1), obs))
     assert (counts["online"], counts["backward"]) == (1, 2)  # separate: one forward, two backwards
     assert counts["target"] == 1  # one call on the second view and the next obs together
+
+
+def test_bench_one_precision_table():
+    """--amp times bfloat16 alone; the table names the CPU's bfloat16 path either way."""
+    result = CliRunner().invoke(app, ["bench", "--device", "cpu", "--repeats", "1", "--warmup", "0",
+                                      "--batch", "2", "--env-steps", "1", "--methods", "state-sac",
+                                      "--no-reference", "--no-frozen", "--amp"])
+    assert result.exit_code == 0, result.output
+    lines = result.stdout.splitlines()
+    assert "bfloat16 fast path:" in lines[1]
+    header = next(ln for ln in lines if ln.startswith("| method"))
+    assert "bfloat16 ms (median)" in header and "float32" not in header and "speed-up" not in header
+
+
+def test_bench_rejects_unknown_precision():
+    result = CliRunner().invoke(app, ["bench", "--precisions", "float32,fp16"])
+    assert result.exit_code == 2
+    assert "'fp16'" in result.output and "bfloat16" in result.output
 
 
 def test_bench_rejects_unknown_method():
