@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import inspect
+import sys
 import warnings
 from typing import Any, Callable, List, Optional
 
@@ -39,6 +40,23 @@ def fail(message: str, code: int = 2) -> None:
     raise typer.Exit(code)
 
 
+# the arguments `cody` was called with (cli/main.run sets them; sys.argv otherwise)
+COMMAND_ARGS: list[str] | None = None
+
+
+def exit_stopped(what: str, resume: bool = True) -> None:
+    """A graceful stop: one line (what stopped where, and the exact command that continues it:
+    the same one, with ``--resume`` where the command takes it) on stderr, and exit 75
+    (EX_TEMPFAIL, which schedulers requeue on)."""
+    import shlex
+
+    from cody_tools.stopping import EX_TEMPFAIL, continue_command
+
+    again = continue_command(COMMAND_ARGS) if resume else shlex.join(["cody", *(COMMAND_ARGS or sys.argv[1:])])
+    typer.secho(f"{what}; continue with: {again}", err=True, fg=typer.colors.YELLOW)
+    raise typer.Exit(EX_TEMPFAIL)
+
+
 def _show_warning(message: Any, category: type, filename: str, lineno: int, file: Any = None,
                   line: str | None = None, *, default: Callable) -> None:
     """A CheckpointWarning as one line on stderr ('warning: ...'); any other warning as Python shows it."""
@@ -64,7 +82,10 @@ def handle_errors(func: Callable) -> Callable:
         except (NonFiniteLossError, WriteFailedError) as exc:
             fail(str(exc), 1)
         except KeyboardInterrupt:
-            fail("interrupted; continue the run with the same command and --resume", 130)
+            from cody_tools.stopping import continue_command
+
+            fail(f"aborted at once (a second Ctrl-C): the previous snapshot is kept; continue with: "
+                 f"{continue_command(COMMAND_ARGS)}", 130)
 
     return wrapper
 

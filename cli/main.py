@@ -14,6 +14,7 @@ from typing import Any, Sequence
 
 import typer
 
+from . import common
 from .bench_cmd import register as register_bench
 from .browse_cmd import register as register_browse
 from .evaluate_cmd import register as register_evaluate
@@ -83,6 +84,7 @@ def run(argv: Sequence[str] | None = None) -> int:
     # headless rendering; set here, never at library import
     os.environ.setdefault("MUJOCO_GL", "egl")
     args = list(sys.argv[1:] if argv is None else argv)
+    common.COMMAND_ARGS = args
     try:
         code = _command().main(args=args, prog_name="cody", standalone_mode=False)
     except typer.Abort:

@@ -7,7 +7,7 @@ import typer
 from cody_tools.report_config import ReportConfig
 from cody_tools.sweep import SweepConfig
 
-from .common import add_command, config_command
+from .common import add_command, config_command, exit_stopped
 
 
 @config_command(SweepConfig, train_options=("task", "method", "seed", "steps", "progress"))
@@ -29,6 +29,10 @@ def sweep_command(cfg: SweepConfig) -> None:
     typer.echo(f"sweep folder: {root_dir} (sweep.json); make the tables with: cody report {root_dir}")
     if any(s.state == "failed" for s in specs):
         raise typer.Exit(1)
+    left = [s for s in specs if s.state in ("stopped", "pending")]
+    if left:
+        exit_stopped(f"sweep stopped gracefully with {len(left)} of {len(specs)} runs unfinished (each stopped one "
+                     "wrote a snapshot)", resume=False)
 
 
 @config_command(ReportConfig)

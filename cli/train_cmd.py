@@ -8,7 +8,7 @@ from cody_tools import runs
 from cody_tools.config import PRESET_NOTES
 from cody_tools.train_command import TrainCommand
 
-from .common import add_command, config_command
+from .common import add_command, config_command, exit_stopped
 
 
 @config_command(TrainCommand, train_options=("task", "method", "seed", "steps", "device"))
@@ -17,6 +17,9 @@ def train_command(cfg: TrainCommand) -> None:
     from cody_tools.train import run_train
 
     result = run_train(cfg)
+    if result.stopped:
+        exit_stopped(f"{result.run_dir}: stopped at env step {result.env_step:,} of {result.steps:,} "
+                     f"({result.stopped}), snapshot written in {result.snapshot_s:.1f} s")
     ret = "n/a" if result.eval_return is None else f"{result.eval_return:.1f}"
     typer.echo(f"done: {result.env_step} env steps, last eval return {ret}")
     typer.echo(f"encoder checkpoint: {result.encoder_path}")

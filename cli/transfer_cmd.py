@@ -7,7 +7,7 @@ import typer
 from cody_tools.config import PRESET_NOTES
 from cody_tools.transfer_config import PAPER_PAIRS, TransferConfig
 
-from .common import add_command, config_command
+from .common import add_command, config_command, exit_stopped
 
 # set by the transfer itself: the tasks, the seed and budget, the source encoder and its shape
 _SET_BY_TRANSFER = ("task", "method", "seed", "steps", "progress", "encoder_init", "freeze_encoder",
@@ -24,6 +24,10 @@ def transfer_command(cfg: TransferConfig) -> None:
     from cody_tools.transfer import run_transfer
 
     result = run_transfer(cfg)
+    if result.stopped:
+        arm = result.stopped
+        exit_stopped(f"{arm.run_dir}: stopped at env step {arm.env_step:,} of {arm.steps:,} ({arm.stopped}), "
+                     f"snapshot written in {arm.snapshot_s:.1f} s")
     typer.echo(result.summary)
     typer.echo(f"curves: {result.plot}")
     typer.echo(f"runs:   {result.run_dir}")

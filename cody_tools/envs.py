@@ -287,6 +287,20 @@ class DMCEnv:
         frame = self._observe(time_step.observation, reset=False)
         return self._make_step(time_step.observation, frame, reward, last=last)
 
+    def replay_actions(self, random_state: dict[str, Any], actions: Any) -> Step:
+        """Re-create an episode in progress: reset from ``random_state`` (the task's state before
+        that episode's reset, :meth:`random_state`) and apply ``actions`` in order. MuJoCo steps
+        deterministically, so physics, frame stack and step counters equal the original episode's.
+
+        Returns:
+            The step after the last action (the reset's step when ``actions`` is empty).
+        """
+        self.set_random_state(random_state)
+        step = self.reset()
+        for action in actions:
+            step = self.step(np.asarray(action))
+        return step
+
     def render(self, size: int) -> np.ndarray:
         """The current physics state seen through the observation camera, rendered at ``size``.
 

@@ -39,6 +39,17 @@ class MetricAccumulator:
             step = min(s for s, _ in found)
             raise NonFiniteLossError(", ".join(sorted(n for s, n in found if s == step)), step)
 
+    def state_dict(self) -> dict[str, dict]:
+        """The sums, counts and first bad steps so far (a snapshot taken mid-episode keeps them)."""
+        return {"sums": {n: t.detach().cpu().clone() for n, t in self._sums.items()}, "counts": dict(self._counts),
+                "first_bad": {n: t.detach().cpu().clone() for n, t in self._first_bad.items()}}
+
+    def load_state_dict(self, state: dict[str, dict], device: torch.device | str = "cpu") -> None:
+        """Continue from a :meth:`state_dict`."""
+        self._sums = {n: t.to(device) for n, t in state["sums"].items()}
+        self._counts = {n: int(c) for n, c in state["counts"].items()}
+        self._first_bad = {n: t.to(device) for n, t in state["first_bad"].items()}
+
     def summary(self) -> dict[str, float]:
         """Means since the last reset (syncs with the device once), then resets."""
         self.check_finite()

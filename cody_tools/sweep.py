@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import io
 import json
+import uuid
 import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -21,9 +22,10 @@ from .fileio import atomic_write_text
 from . import runs
 from .method_table import METHODS
 from .options import SEED, check_fields, option
+from .stopping import StopRequest, parse_duration
 from .tasks import get_task, task_names
 
-STATES = ("pending", "running", "done", "skipped", "failed")
+STATES = ("pending", "running", "done", "skipped", "stopped", "failed")
 
 
 @dataclass
@@ -43,6 +45,11 @@ class SweepConfig:
     gpus_per_run: float = option(0.0, "GPUs per run; fractions share a card (e.g. 0.5).", low=0, high=64)
     cpus_per_run: float = option(2.0, "CPUs per run.", above=0, high=1024)
     max_concurrent: int | None = option(None, "At most this many runs at once.", low=1)
+    time_limit: str | None = option(None, "Stop the sweep gracefully before this much wall time (2h45m, 90m, "
+                                    "3600s): each running run writes a snapshot and stops, runs not started wait, "
+                                    "and the sweep exits with 75; the same command continues them. SIGTERM, "
+                                    "SIGUSR1 and a first Ctrl-C stop it the same way.",
+                                    check=lambda t: parse_duration(t))
     node_retries: int = option(3, "Times a run is resubmitted after its Ray node is lost (it resumes from its "
                                "last snapshot).", low=0)
     overrides: dict[str, Any] = option({}, "TrainConfig fields for every run (the CLI's config options).", cli=False)
@@ -176,10 +183,13 @@ def _where() -> str:
         return f"pid {os.getpid()}"
 
 
-def train_one(cfg_dict: dict[str, Any], run_dir: str) -> dict[str, Any]:
+def train_one(cfg_dict: dict[str, Any], run_dir: str, stop_file: str | None = None,
+              deadline: float | None = None) -> dict[str, Any]:
     """Body of one Ray task: train (or resume) one run, logging to ``<run_dir>/sweep.log``.
 
-    Each attempt logs the node it runs on and where it starts from.
+    Each attempt logs the node it runs on and where it starts from. The run stops gracefully
+    (a snapshot, state ``stopped``) when ``stop_file`` appears (the driver was signalled) or
+    before ``deadline`` (``time.time()``: the sweep's time limit).
     """
     import contextlib
     import os
@@ -198,7 +208,11 @@ def train_one(cfg_dict: dict[str, Any], run_dir: str) -> dict[str, Any]:
                  if resume else "from the start")
         print(f"sweep: {_where()}, {start}", flush=True)
         try:
-            train(cfg, path, resume=resume, force=not resume, callback=log.check)
+            stop = StopRequest(stop_file=stop_file, deadline=deadline)
+            result = train(cfg, path, resume=resume, force=not resume, callback=log.check, stop=stop)
+            if result.stopped:
+                print(f"sweep: stopped at env step {result.env_step} ({result.stopped})", flush=True)
+                return {"state": "stopped", "error": "", "log": str(log.path)}
             return {"state": "done", "error": "", "log": str(log.path)}
         except Exception as exc:  # reported; the other runs go on
             traceback.print_exc(file=log)
@@ -284,6 +298,8 @@ def run_sweep(cfg: SweepConfig, on_update: Callable[[list[RunSpec]], None] | Non
     """
     import ray
 
+    stop = StopRequest(parse_duration(cfg.time_limit) if cfg.time_limit else None)
+    stop.check_limit()
     root, specs = plan(cfg)
     root.mkdir(parents=True, exist_ok=True)
     configs = {}
@@ -305,26 +321,41 @@ def run_sweep(cfg: SweepConfig, on_update: Callable[[list[RunSpec]], None] | Non
         remote = ray.remote(num_cpus=cfg.cpus_per_run, num_gpus=cfg.gpus_per_run, max_retries=0)(task_fn)
         limit = cfg.max_concurrent or len(todo)
         waiting, running = list(todo), {}
-        while waiting or running:
-            while waiting and len(running) < limit:
-                spec = waiting.pop(0)
-                spec.state = "running"
-                running[remote.remote(configs[spec.run_dir].to_dict(), spec.run_dir)] = spec
-            done, _ = ray.wait(list(running), num_returns=1, timeout=poll_s)
-            for ref in done:
-                spec = running.pop(ref)
-                if _settle(spec, _result(ray, ref, spec), cfg.node_retries):
-                    waiting.insert(0, spec)  # ahead of runs not yet started: it has work to keep
-            for spec in specs:
-                if spec.state == "running" or spec in todo:
-                    _refresh(spec, configs[spec.run_dir].steps)
-            _write_sweep_json(root, cfg, specs)
-            if on_update is not None:
-                on_update(specs)
+        stop_file = root / f".stop-{uuid.uuid4().hex[:12]}"  # this sweep's own: a stale one stops nothing
+        with stop:
+            while waiting or running:
+                if stop.due() and not stop_file.exists():
+                    stop_file.touch()  # the running runs snapshot and stop; the waiting ones stay pending
+                while waiting and len(running) < limit and not stop.due():
+                    spec = waiting.pop(0)
+                    spec.state = "running"
+                    running[remote.remote(configs[spec.run_dir].to_dict(), spec.run_dir, str(stop_file),
+                                          stop.deadline)] = spec
+                if stop.due() and not running:
+                    break
+                _wait_round(ray, running, waiting, specs, todo, configs, cfg, root, on_update, poll_s)
+        stop_file.unlink(missing_ok=True)
     elif on_update is not None:
         on_update(specs)
     _write_sweep_json(root, cfg, specs)
     return root, specs
+
+
+def _wait_round(ray, running: dict, waiting: list[RunSpec], specs: list[RunSpec], todo: list[RunSpec],
+                configs: dict, cfg: SweepConfig, root: Path, on_update: Callable[[list[RunSpec]], None] | None,
+                poll_s: float) -> None:
+    """Wait up to ``poll_s`` for a run to finish, settle what finished, refresh the table."""
+    done, _ = ray.wait(list(running), num_returns=1, timeout=poll_s)
+    for ref in done:
+        spec = running.pop(ref)
+        if _settle(spec, _result(ray, ref, spec), cfg.node_retries):
+            waiting.insert(0, spec)  # ahead of runs not yet started: it has work to keep
+    for spec in specs:
+        if spec.state == "running" or spec in todo:
+            _refresh(spec, configs[spec.run_dir].steps)
+    _write_sweep_json(root, cfg, specs)
+    if on_update is not None:
+        on_update(specs)
 
 
 def _settle(spec: RunSpec, out: dict[str, Any], retries: int) -> bool:
@@ -365,7 +396,8 @@ def status_table(specs: list[RunSpec]):
     t = Table(title="sweep")
     for col in ("task", "method", "seed", "state", "env step", "last eval", "nodes lost"):
         t.add_column(col)
-    colors = {"done": "green", "skipped": "cyan", "failed": "red", "running": "yellow", "pending": "white"}
+    colors = {"done": "green", "skipped": "cyan", "failed": "red", "running": "yellow", "pending": "white",
+              "stopped": "magenta"}
     for s in specs:
         t.add_row(s.task, s.method, str(s.seed), f"[{colors[s.state]}]{s.state}[/]", str(s.step),
                   "-" if s.last_eval is None else f"{s.last_eval:.1f}", str(len(s.lost_nodes)))

@@ -31,6 +31,7 @@ from .metrics import MetricAccumulator
 from .progress import StepProgress
 from .replay import ReplayBuffer
 from .seeding import derived_seeds, rng_state, seed_everything, set_rng_state
+from .stopping import StopRequest, parse_duration
 from .train_command import TrainCommand  # the options of run_train (torch-free; re-exported)
 from .media import record_episode, tensorboard_can_show_videos, write_video
 
@@ -43,13 +44,46 @@ SAC_METRICS = ["losses/critic", "losses/actor", "losses/alpha", "train/alpha", "
 
 @dataclass
 class TrainResult:
-    """What a finished run left behind."""
+    """What a finished (or gracefully stopped) run left behind.
+
+    Attributes:
+        stopped: None for a run that reached its steps; else why it stopped early (a signal's
+            name, ``time limit 2h45m``): its snapshot.pt continues it with ``resume=True``.
+        steps: the env steps the run was to reach.
+        snapshot_s: seconds the last snapshot took to write.
+    """
 
     run_dir: Path
     env_step: int
     eval_return: float | None
     encoder_path: Path
     policy_path: Path
+    stopped: str | None = None
+    steps: int = 0
+    snapshot_s: float | None = None
+
+
+@dataclass
+class EpisodeInProgress:
+    """The training episode under way: enough to re-create it exactly after a snapshot.
+
+    MuJoCo steps deterministically, so the task's RNG state before the episode's reset and the
+    actions taken since re-create its physics, frame stack and step counters
+    (``DMCEnv.replay_actions``); the replay already holds its frames.
+    """
+
+    env_rng: dict
+    start_step: int
+    actions: list[np.ndarray]
+    ret: float = 0.0
+    t0: float = 0.0
+
+    def state_dict(self, step: Any, action_dim: int) -> dict[str, Any]:
+        """What a snapshot stores (``step``: the env's last Step, whose physics the resume checks)."""
+        actions = np.stack(self.actions) if self.actions else np.zeros((0, action_dim), np.float32)
+        return {"env_rng": self.env_rng, "start_step": self.start_step, "return": self.ret,
+                "actions": torch.from_numpy(actions.astype(np.float32)),
+                "qpos": torch.from_numpy(step.qpos.copy()), "qvel": torch.from_numpy(step.qvel.copy())}
 
 
 def _check_agrees(saved: TrainConfig, name: str, value: Any) -> None:
@@ -131,6 +165,12 @@ class Trainer:
         self.env_step, self.episode, self.next_eval, self.wall_offset = 0, 0, 0, 0.0
         self.last_eval: float | None = None
         self.last_eval_step = -1
+        self.metrics = MetricAccumulator()
+        self.ep: EpisodeInProgress | None = None
+        self._saved_episode: dict[str, Any] | None = None  # a resumed snapshot's episode in progress
+        self.recorded_snapshot_s: float | None = None
+        self.snapshot_s: float | None = None
+        self._eval_s = 0.0
         if resume:
             self._restore()
         self._t0 = time.perf_counter()
@@ -187,7 +227,12 @@ class Trainer:
 
     def save_checkpoints(self) -> None:
         """encoder.pt, policy.pt and snapshot.pt, written all or nothing: a write that fails
-        (a full disk) keeps the previous three and stops the run (WriteFailedError)."""
+        (a full disk) keeps the previous three and stops the run (WriteFailedError).
+
+        The snapshot may be taken mid-episode: it holds the episode in progress (its actions,
+        return and the metrics summed so far), so a resume continues exactly.
+        """
+        t0 = time.perf_counter()
         agent, meta = self.agent, self._meta()
         files = []
         if stores_weights(agent.encoder):  # an external encoder stays in its own file
@@ -200,8 +245,18 @@ class Trainer:
             "agent": agent.state_dict(), "replay": self.replay.state_dict(), "rng": rng_state(),
             "action_rng": self.action_rng.bit_generator.state,
             "env_rng": {"train": self.env.random_state(), "eval": self.eval_env.random_state()},
+            **self._episode_state(),
         })))
         save_files(files)
+        self.snapshot_s = time.perf_counter() - t0
+
+    def _episode_state(self) -> dict[str, Any]:
+        """The snapshot's part for the episode in progress (none before the first one began)."""
+        if self.ep is None:
+            return {}
+        return {"episode_in_progress": self.ep.state_dict(self.step, self.env.action_dim),
+                "metrics": self.metrics.state_dict(),
+                "last_snapshot_s": self.snapshot_s if self.snapshot_s is not None else self.recorded_snapshot_s}
 
     def _restore(self) -> None:
         path = self.run_dir / runs.SNAPSHOT
@@ -222,6 +277,11 @@ class Trainer:
         self.env_step, self.episode = int(snap["env_step"]), int(snap["episode"])
         self.next_eval, self.wall_offset = int(snap["next_eval"]), float(snap["wall_time"])
         self.last_eval, self.last_eval_step = snap["last_eval"], int(snap["last_eval_step"])
+        # snapshots before 0.3 hold no episode in progress: the run then begins a new one
+        self._saved_episode = snap.get("episode_in_progress")
+        if "metrics" in snap:
+            self.metrics.load_state_dict(snap["metrics"], self.device)
+        self.recorded_snapshot_s = snap.get("last_snapshot_s")
         for name in (runs.TRAIN_CSV, runs.EVAL_CSV):
             truncate_csv(self.run_dir / name, self.env_step)
 
@@ -301,50 +361,101 @@ class Trainer:
             label += " on a frozen encoder" if self.cfg.freeze_encoder else " from a trained encoder"
         return label
 
-    def run(self) -> TrainResult:
+    def _begin_episode(self) -> None:
+        """Reset the env and start an episode in the replay."""
+        self.ep = EpisodeInProgress(self.env.random_state(), self.env_step, [], 0.0, time.perf_counter())
+        self.step = self.env.reset()
+        self.z = self._latent(self.step.obs)
+        self.replay.start_episode(self.step.item, self.z)
+
+    def _continue_episode(self, saved: dict[str, Any], bar: StepProgress) -> None:
+        """Re-create the episode a snapshot was taken in (its frames are in the replay already)."""
+        after = self.env.random_state()  # what the task's RNG is now: the reset drew from it already
+        actions = list(saved["actions"].numpy())
+        self.ep = EpisodeInProgress(saved["env_rng"], int(saved["start_step"]), actions, float(saved["return"]),
+                                    time.perf_counter())
+        self.step = self.env.replay_actions(saved["env_rng"], actions)
+        self.env.set_random_state(after)
+        if not (np.array_equal(self.step.qpos, saved["qpos"].numpy())
+                and np.array_equal(self.step.qvel, saved["qvel"].numpy())):
+            bar.note("note: the episode in progress re-simulated to another physics state than it was stopped "
+                     "in (another MuJoCo build or CPU?): the run continues from it, no longer bit-exact")
+        self.z = self._latent(self.step.obs)
+
+    def _agent_step(self) -> None:
+        """Act, step the env, store the transition, update, and end the episode when it is over."""
+        action = self._act(self.step.obs, self.z)
+        self.step = self.env.step(action)
+        self.ep.actions.append(action)
+        self.env_step += self.env.action_repeat
+        self.ep.ret += self.step.reward
+        self.z = self._latent(self.step.obs)
+        self.replay.add(action, self.step.reward, self.step.discount, self.step.item, self.z)
+        if self.env_step >= self.cfg.init_steps:
+            self.metrics.add(self.agent.update(self.replay.sample(self.cfg.batch_size)), self.env_step)
+        if self.step.last:
+            self._end_episode(self.ep.ret, self.metrics, self.ep.t0, self.env_step - self.ep.start_step)
+            self._begin_episode()
+
+    def _eval_unless_stopping(self, stop: StopRequest) -> bool:
+        """Evaluate (and snapshot) unless the stop is due before an evaluation's time; True when
+        it ran. A run stopped here evaluates first when it resumes."""
+        if stop.due(upcoming_s=self._eval_s):
+            return False
+        t0 = time.perf_counter()
+        self.metrics.check_finite()
+        self._evaluate()
+        self._eval_s = time.perf_counter() - t0
+        stop.note_snapshot(self.snapshot_s)
+        return True
+
+    def _stopped(self, stop: StopRequest) -> TrainResult:
+        """Snapshot at once and report the stop."""
+        self.save_checkpoints()
+        stop.note_snapshot(self.snapshot_s)
+        return self._result(stop.reason)
+
+    def _result(self, stopped: str | None = None) -> TrainResult:
+        return TrainResult(self.run_dir, self.env_step, self.last_eval, self.run_dir / runs.ENCODER,
+                           self.run_dir / runs.POLICY, stopped, self.cfg.steps, self.snapshot_s)
+
+    def run(self, stop: StopRequest | None = None) -> TrainResult:
+        """Train to ``cfg.steps``, or until ``stop`` is due (then snapshot at once and return
+        with ``stopped`` set)."""
         cfg = self.cfg
-        acc = self.metrics = MetricAccumulator()
+        stop = stop if stop is not None else StopRequest()
+        stop.check_limit(self.recorded_snapshot_s)
         with StepProgress(cfg.steps, self.env_step, self._label(), cfg.progress) as bar:
             if self.tb is not None and cfg.video_every != 0 and not self.tb_video:
                 bar.note(f"note: evaluation videos go to {self.run_dir / runs.VIDEOS} only: TensorBoard "
                          "shows them with moviepy 1.x installed (pip install 'moviepy<2')")
-            if self.env_step >= self.next_eval:
-                self._evaluate()
-            step = self.env.reset()
-            z = self._latent(step.obs)
-            self.replay.start_episode(step.item, z)
-            ep_return, ep_t0, ep_start = 0.0, time.perf_counter(), self.env_step
+            if self._saved_episode is not None:
+                self._continue_episode(self._saved_episode, bar)
+            else:
+                self._begin_episode()
+            if self.env_step >= self.next_eval and not self._eval_unless_stopping(stop):
+                return self._stopped(stop)
             while self.env_step < cfg.steps:
-                action = self._act(step.obs, z)
-                step = self.env.step(action)
-                self.env_step += self.env.action_repeat
-                ep_return += step.reward
-                z = self._latent(step.obs)
-                self.replay.add(action, step.reward, step.discount, step.item, z)
-                if self.env_step >= cfg.init_steps:
-                    acc.add(self.agent.update(self.replay.sample(cfg.batch_size)), self.env_step)
-                if step.last:
-                    self._end_episode(ep_return, acc, ep_t0, self.env_step - ep_start)
-                    step = self.env.reset()
-                    z = self._latent(step.obs)
-                    self.replay.start_episode(step.item, z)
-                    ep_return, ep_t0, ep_start = 0.0, time.perf_counter(), self.env_step
+                if stop.due():
+                    return self._stopped(stop)
+                t0 = time.perf_counter()
+                self._agent_step()
+                stop.note_step(time.perf_counter() - t0)
                 if self.env_step >= self.next_eval:
-                    acc.check_finite()
-                    self._evaluate()
+                    self._eval_unless_stopping(stop)  # when stopping, the next round's check stops
                 bar.update(self.env_step, self.last_eval)
                 if self.callback is not None:
                     self.callback(self.env_step)
-            acc.check_finite()
-            if self.last_eval_step != self.env_step:
-                self._evaluate()
+            self.metrics.check_finite()
+            if self.last_eval_step != self.env_step and not self._eval_unless_stopping(stop):
+                return self._stopped(stop)
             bar.update(self.env_step, self.last_eval)
-        return TrainResult(self.run_dir, self.env_step, self.last_eval,
-                           self.run_dir / runs.ENCODER, self.run_dir / runs.POLICY)
+        return self._result()
 
 
 def train(cfg: TrainConfig, run_dir: str | Path | None = None, *, resume: bool = False,
-          force: bool = False, callback: Callable[[int], None] | None = None) -> TrainResult:
+          force: bool = False, callback: Callable[[int], None] | None = None,
+          stop: StopRequest | None = None) -> TrainResult:
     """Train one agent and write its run folder.
 
     Args:
@@ -355,6 +466,9 @@ def train(cfg: TrainConfig, run_dir: str | Path | None = None, *, resume: bool =
         force: delete an existing folder first. Without resume or force an existing
             folder is an error.
         callback: called with the env step after every agent step (tests use it to interrupt).
+        stop: a graceful stop (``stopping.StopRequest``: a time limit, SIGTERM, SIGUSR1, a first
+            Ctrl-C; its handlers are installed while the run trains). When it is due the run
+            finishes its agent step, writes a snapshot at once and returns with ``stopped`` set.
 
     Raises:
         UsageError: bad config, or a clash with the run folder (RunLockedError: another live
@@ -368,7 +482,7 @@ def train(cfg: TrainConfig, run_dir: str | Path | None = None, *, resume: bool =
     run_dir = Path(run_dir) if run_dir is not None else runs.run_dir(resolved.task, resolved.method, resolved.seed)
     with runs.writer_lock(run_dir):  # one writer per run folder, taken before anything is read or removed
         try:
-            return _train_locked(resolved, run_dir, resume, force, callback)
+            return _train_locked(resolved, run_dir, resume, force, callback, stop)
         except OSError as exc:  # a log or a video a full disk refused: one line, the checkpoints kept
             if exc.errno not in DISK_FULL:
                 raise
@@ -377,7 +491,7 @@ def train(cfg: TrainConfig, run_dir: str | Path | None = None, *, resume: bool =
 
 
 def _train_locked(resolved: TrainConfig, run_dir: Path, resume: bool, force: bool,
-                  callback: Callable[[int], None] | None) -> TrainResult:
+                  callback: Callable[[int], None] | None, stop: StopRequest | None = None) -> TrainResult:
     """``train``'s body, while this process holds the run folder's writer lock."""
     runs.prepare(run_dir, resume, force)
     if resume:
@@ -396,7 +510,10 @@ def _train_locked(resolved: TrainConfig, run_dir: Path, resume: bool, force: boo
         "cody_tools": __version__, "threads": torch.get_num_threads(), **precision, **source_commit()})
     trainer = Trainer(resolved, run_dir, resume, callback)
     try:
-        return trainer.run()
+        if stop is None:
+            return trainer.run()
+        with stop:
+            return trainer.run(stop)
     finally:
         trainer.close()
 
@@ -406,11 +523,13 @@ def run_train(cmd: TrainCommand) -> TrainResult:
     """`cody train`: a new run from ``cmd.preset`` and the fields given, or ``--resume`` of a run
     folder with its saved config (fields given must agree, except the resumable ones)."""
     cmd.validate()
+    stop = StopRequest(parse_duration(cmd.time_limit) if cmd.time_limit else None)
+    stop.check_limit()
     given = cmd.given()
     if not cmd.resume:
-        return train(make_config(cmd.preset, **given), cmd.run_dir, force=cmd.force)
+        return train(make_config(cmd.preset, **given), cmd.run_dir, force=cmd.force, stop=stop)
     named = {k: given.get(k, getattr(TrainConfig(), k)) for k in ("task", "method", "seed")}
     folder = Path(cmd.run_dir) if cmd.run_dir else runs.run_dir(get_task(named["task"]).name, named["method"],
                                                                 named["seed"])
     runs.prepare(folder, resume=True, force=cmd.force)  # a snapshot to resume from
-    return train(resume_config(folder, given), folder, resume=True)
+    return train(resume_config(folder, given), folder, resume=True, stop=stop)

@@ -10,6 +10,7 @@ from typing import Any
 from . import runs
 from .config import PRESETS, RESUMABLE_FIELDS, TrainConfig
 from .options import RULES, check_fields, check_given, field_default, option
+from .stopping import TIME_LIMIT_HELP, parse_duration
 
 _TRAIN_FIELDS = {f.name: f for f in dataclasses.fields(TrainConfig)}
 
@@ -40,6 +41,7 @@ class TrainCommand:
     resume: bool = option(False, "Continue an interrupted run from its snapshot, with the config it was started "
                           "with (options given must agree, except --steps and --device).")
     force: bool = option(False, "Replace an existing run folder.")
+    time_limit: str | None = option(None, TIME_LIMIT_HELP, check=lambda t: parse_duration(t))
     overrides: dict = option({}, "The other TrainConfig fields given (the CLI's config options).", cli=False)
 
     def given(self) -> dict[str, Any]:

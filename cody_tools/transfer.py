@@ -12,7 +12,8 @@ from .methods import METHODS, trained_as
 from .errors import UsageError
 from .analysis.plots import mean_band, new_figure, save_figure
 from . import runs
-from .train import train
+from .stopping import StopRequest, parse_duration
+from .train import TrainResult, train
 # the options (and the pairs and baselines they name) live in a torch-free module; imported here too
 from .transfer_config import BASELINES, PAPER_PAIRS, TransferConfig, check_baseline  # noqa: F401
 
@@ -24,8 +25,9 @@ class TransferResult:
     run_dir: Path
     transfer_eval: list[dict]
     baseline_eval: list[dict] | None
-    plot: Path
+    plot: Path | None
     summary: str
+    stopped: TrainResult | None = None  # the arm that stopped gracefully (a time limit, a signal)
 
 
 def check_pair(cfg: TransferConfig) -> tuple[str, str, Path, EncoderSource]:
@@ -85,6 +87,8 @@ def run_transfer(cfg: TransferConfig) -> TransferResult:
     reads; ``<run_dir>/transfer.png`` shows every seed present in ``run_dir`` (mean and 95% band).
     """
     cfg.validate()
+    stop = StopRequest(parse_duration(cfg.time_limit) if cfg.time_limit else None)
+    stop.check_limit()
     src, dst, ckpt, enc = check_pair(cfg)
     baseline = check_baseline(cfg.baseline)
     run_dir = Path(cfg.run_dir) if cfg.run_dir else runs.transfer_dir(src, dst, cfg.method, cfg.seed)
@@ -102,19 +106,23 @@ def run_transfer(cfg: TransferConfig) -> TransferResult:
         runs.write_json(seed_dir, runs.TRANSFER_INFO, {
             "transfer": asdict(cfg), "checkpoint": str(ckpt), "source_task": src, "source_method": source_method,
             "mode": "finetuned" if cfg.finetune else "frozen"})
-        _train_arm(frozen, arm["transfer"], cfg)
-        if baseline:
-            _train_arm(replace(base, method=baseline), arm["baseline"], cfg)
-            baseline_eval = runs.read_eval(arm["baseline"])
+        with stop:  # one graceful stop for both arms, in turn
+            result = _train_arm(frozen, arm["transfer"], cfg, stop)
+            if baseline and not result.stopped:
+                result = _train_arm(replace(base, method=baseline), arm["baseline"], cfg, stop)
+                baseline_eval = runs.read_eval(arm["baseline"])
+    if result.stopped:
+        return TransferResult(run_dir, runs.read_eval(arm["transfer"]), baseline_eval, None, "", result)
     transfer_eval = runs.read_eval(arm["transfer"])
     plot = transfer_png(run_dir, f"{src} -> {dst} ({cfg.method} encoder, {'finetuned' if cfg.finetune else 'frozen'})")
     return TransferResult(run_dir, transfer_eval, baseline_eval, plot,
                           summary_table(transfer_eval, baseline_eval, baseline or "pixel-sac"))
 
 
-def _train_arm(train_cfg, folder: Path, cfg: TransferConfig) -> None:
+def _train_arm(train_cfg, folder: Path, cfg: TransferConfig, stop: StopRequest | None = None) -> TrainResult:
     """Train one arm; ``--resume`` continues it where it has a snapshot, else starts it."""
-    train(train_cfg, folder, resume=cfg.resume and (folder / runs.SNAPSHOT).is_file(), force=cfg.force)
+    return train(train_cfg, folder, resume=cfg.resume and (folder / runs.SNAPSHOT).is_file(), force=cfg.force,
+                 stop=stop)
 
 
 def summary_table(transfer_eval: list[dict], baseline_eval: list[dict] | None,

@@ -10,6 +10,7 @@ from .config import PRESETS, make_config
 from .errors import UsageError
 from .method_table import METHODS
 from .options import SEED, check_fields, option
+from .stopping import TIME_LIMIT_HELP, parse_duration
 from .tasks import get_task, task_names
 
 # the paper's pairs (section "Generalization")
@@ -53,6 +54,7 @@ class TransferConfig:
     resume: bool = option(False, "Continue interrupted runs from their snapshots.")
     force: bool = option(False, "Replace this seed's existing runs.")
     progress: bool = option(True, "Show progress bars.")
+    time_limit: str | None = option(None, TIME_LIMIT_HELP, check=lambda t: parse_duration(t))
     overrides: dict | None = option({}, "TrainConfig fields for both agents (the CLI's config options).", cli=False)
 
     def validate(self) -> None:

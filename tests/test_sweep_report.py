@@ -57,12 +57,12 @@ def test_sweep_resumes_reports_failures_and_skips_what_is_done(ray_local, tmp_pa
     (it finishes from its snapshot), seed 3's worker process dies (no exception, no return)."""
     from cody_tools.sweep import train_one
 
-    def crash_seed3(cfg_dict, run_dir):  # pickled by value into the worker
+    def crash_seed3(cfg_dict, run_dir, *stop):  # pickled by value into the worker
         import os
 
         if cfg_dict["seed"] == 3:
             os._exit(3)
-        return train_one(cfg_dict, run_dir)
+        return train_one(cfg_dict, run_dir, *stop)
 
     root = tmp_path / "sweep"
     bad = root / "cartpole-swingup-pixel-sac-seed1"

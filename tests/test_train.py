@@ -81,8 +81,9 @@ def test_resume_after_interruption_has_no_duplicate_rows(tmp_path):
     final = load_snapshot(run / "snapshot.pt")
     assert final["env_step"] == 320 and final["agent"]["num_updates"] > snap["agent"]["num_updates"]
     # items held: one per transition (env steps / repeat 8) plus each episode's first frame
-    # (begun at env steps 0, 80, 160; then again at 160 on resume, 240 and 320)
-    assert saved_replay_n == 160 // 8 + 3 and final["replay"]["n"] == 320 // 8 + 6
+    # (begun at env steps 0, 80, 160, 240 and 320): the resume continues the episode begun at 160,
+    # it does not begin another
+    assert saved_replay_n == 160 // 8 + 3 and final["replay"]["n"] == 320 // 8 + 5
 
 
 def test_resume_restores_replay_and_agent(tmp_path):
