@@ -94,6 +94,40 @@ def test_sweep_resumes_reports_failures_and_skips_what_is_done(ray_local, tmp_pa
     assert [s.state for s in again] == ["failed", "skipped", "failed"]
 
 
+@pytest.mark.slow
+def test_a_signalled_sweep_stops_each_run_and_the_same_call_continues_them(ray_local, tmp_path):
+    """SIGTERM to the sweep's own process: each running run snapshots and stops (state stopped),
+    and the same call again resumes them from those snapshots."""
+    import os
+    import signal
+
+    from cody_tools.checkpoints import load_snapshot
+
+    root = tmp_path / "sweep"
+    cfg = SweepConfig(tasks=["cartpole-swingup"], methods=["pixel-sac"], seeds=[1, 2], steps=100_000,
+                      root=str(root), cpus_per_run=1, overrides=TINY)
+
+    def signal_past(step: int):
+        sent = []
+
+        def on_update(specs) -> None:
+            if not sent and all(s.step >= step for s in specs):
+                sent.append(os.kill(os.getpid(), signal.SIGTERM))
+        return on_update
+
+    _, specs = run_sweep(cfg, on_update=signal_past(160), poll_s=0.5)
+    assert [s.state for s in specs] == ["stopped", "stopped"]
+    first = {s.seed: load_snapshot(Path(s.run_dir) / "snapshot.pt")["env_step"] for s in specs}
+    assert all(step >= 160 for step in first.values())
+    assert signal.getsignal(signal.SIGTERM) is not None  # the sweep's handler was taken down again
+    _, again = run_sweep(cfg, on_update=signal_past(max(first.values()) + 160), poll_s=0.5)
+    assert [s.state for s in again] == ["stopped", "stopped"]
+    for s in again:
+        assert load_snapshot(Path(s.run_dir) / "snapshot.pt")["env_step"] > first[s.seed]
+        assert "resuming from its snapshot" in (Path(s.run_dir) / "sweep.log").read_text()
+    assert not list(root.glob(".stop-*"))
+
+
 def test_sweep_cli_refuses_bad_training_options_before_starting(tmp_path):
     from helpers import one_line_error
 

@@ -31,10 +31,10 @@ def initial_weights(monkeypatch):
     seen = []
     original = Trainer.run
 
-    def spy(self):
+    def spy(self, *args, **kwargs):
         seen.append({"actor": copy.deepcopy(self.agent.actor.state_dict()),
                      "critic": copy.deepcopy(self.agent.critic.state_dict())})
-        return original(self)
+        return original(self, *args, **kwargs)
 
     monkeypatch.setattr(Trainer, "run", spy)
     return seen
