@@ -21,13 +21,13 @@ import socket
 import sys
 import time
 from collections.abc import Iterable, Iterator
-from contextlib import contextmanager
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from .errors import RunLockedError, UsageError
-from .fileio import atomic_write_text, read_json_object
+from .fileio import atomic_write_text, discard_partial_writes, read_json_object, recover_files
 
 ROOT = Path("checkpoints")
 CONFIG, RUN_INFO, TRAIN_CSV, EVAL_CSV = "config.json", "run_info.json", "train.csv", "eval.csv"
@@ -43,6 +43,11 @@ TRAIN_COLUMNS = ["step", "episode", "episode_return", "wall_time", "steps_per_s"
 EVAL_COLUMNS = ["step", "return_mean", "return_std", "episodes", "wall_time"]
 # held (flock) by the one process writing a run folder, which records its pid in it
 WRITER_LOCK = ".writer.lock"
+# the encoder a run started from (--encoder-init), found again wherever the folders move:
+# its path relative to the run folder, the absolute path it had, and its digest
+SOURCE_INFO = "source.json"
+# what a run writes from its start to its first snapshot: a start that fails removes them
+RUN_FILES = (CONFIG, RUN_INFO, SOURCE_INFO, TRAIN_CSV, EVAL_CSV, ENCODER, POLICY, SNAPSHOT, TB, VIDEOS)
 
 
 # names ------------------------------------------------------------------------------------------
@@ -174,6 +179,28 @@ def trained_or_shipped_encoder(task: str, method: str, seed: int) -> Path:
     return shipped if not trained.is_file() and shipped.is_file() else trained
 
 
+def source_info(folder: str | os.PathLike) -> dict[str, Any]:
+    """A run folder's ``source.json`` (path relative to the folder, absolute path, digest of the
+    encoder it started from), or {} for a folder without one (no source, or an older version).
+
+    Raises:
+        UsageError: a source.json that is not a JSON object.
+    """
+    return read_json(Path(folder), SOURCE_INFO) if (Path(folder) / SOURCE_INFO).is_file() else {}
+
+
+def source_candidates(folder: str | os.PathLike, recorded: str | os.PathLike) -> list[Path]:
+    """Where the source encoder of the run in ``folder`` may be, in order: by source.json's path
+    relative to the folder (it moves with it), by ``recorded`` (the path config.json or policy.pt
+    holds: absolute in folders of older versions), by source.json's absolute path."""
+    info = source_info(folder)
+    paths = [Path(folder) / info["path"]] if isinstance(info.get("path"), str) else []
+    paths.append(Path(recorded))
+    if isinstance(info.get("absolute"), str):
+        paths.append(Path(info["absolute"]))
+    return list(dict.fromkeys(paths))
+
+
 # the writer's lock --------------------------------------------------------------------------------
 def _holder(fd: int) -> dict[str, Any]:
     """What the lock file at ``fd`` says of its holder ({} while a new holder has not written it)."""
@@ -284,6 +311,9 @@ def prepare(folder: Path, resume: bool, force: bool) -> None:
     """
     check_flags(resume, force)
     if resume:
+        if folder.is_dir():  # a checkpoint write stopped between its renames is completed first
+            for note in recover_files(folder):
+                print(f"note: {note}", file=sys.stderr)
         if not (folder / SNAPSHOT).is_file():
             raise UsageError(f"cannot resume: {folder / SNAPSHOT} does not exist")
         return
@@ -291,10 +321,28 @@ def prepare(folder: Path, resume: bool, force: bool) -> None:
         if not force:
             raise UsageError(f"run folder {folder} already exists; pass --resume to continue it "
                              "or --force to replace it")
-        for entry in folder.iterdir():  # all but the lock this process holds
-            if entry.name != WRITER_LOCK:
-                shutil.rmtree(entry) if entry.is_dir() and not entry.is_symlink() else entry.unlink()
+        _empty(folder)
     folder.mkdir(parents=True, exist_ok=True)
+
+
+def _remove(entry: Path) -> None:
+    shutil.rmtree(entry) if entry.is_dir() and not entry.is_symlink() else entry.unlink()
+
+
+def _empty(folder: Path) -> None:
+    """Remove everything in ``folder`` but the lock this process holds."""
+    for entry in folder.iterdir():
+        if entry.name != WRITER_LOCK:
+            _remove(entry)
+
+
+def discard_failed_start(folder: Path) -> None:
+    """Remove what a run that stopped before its first snapshot wrote (``RUN_FILES`` and its
+    temporaries), so that the same command can start it again; other files (a sweep's log) stay."""
+    for name in RUN_FILES:
+        if (folder / name).exists() or (folder / name).is_symlink():
+            _remove(folder / name)
+    discard_partial_writes(folder)  # the temporaries of a write it was in
 
 
 def prepare_seed_folder(folder: Path, resume: bool, force: bool, existed: bool | None = None) -> None:
@@ -302,17 +350,38 @@ def prepare_seed_folder(folder: Path, resume: bool, force: bool, existed: bool |
     an existing one needs ``resume`` or ``force`` (each arm then applies ``prepare``'s rules).
 
     ``existed``: whether the folder existed before this process's ``writer_lock`` made it
-    (default: whether it exists now)."""
+    (default: whether it exists now).
+
+    With ``force`` an existing folder is emptied first (its arms, its transfer.json: whatever an
+    earlier call left, so no stale arm is plotted or reported); an arm that another live process
+    writes refuses it before anything is removed.
+
+    Raises:
+        UsageError: both flags, or an existing folder without either (RunLockedError: an arm
+            being written).
+    """
     check_flags(resume, force)
     if (folder.exists() if existed is None else existed) and not (resume or force):
         raise UsageError(f"run folder {folder} already exists; pass --resume to continue it or --force to replace it")
+    if force and folder.is_dir():
+        arms = [p for p in folder.iterdir() if p.is_dir() and not p.is_symlink()]
+        with ExitStack() as held:
+            for arm in arms:  # every arm's writer lock first: refused before anything goes
+                held.enter_context(writer_lock(arm))
+            for arm in arms:
+                _empty(arm)
+        for entry in folder.iterdir():
+            if entry.name != WRITER_LOCK:
+                _remove(entry)
     folder.mkdir(parents=True, exist_ok=True)
 
 
 @dataclass(frozen=True)
 class RunStatus:
-    """``state`` is new (nothing to resume), partial (a snapshot to resume) or done (an encoder
-    and an evaluation at or past the budget); ``step`` and ``last_eval`` from eval.csv."""
+    """``state`` is new (nothing to resume), partial (a snapshot to resume), done (an encoder
+    and an evaluation at or past the budget) or kept (results short of the budget and no
+    snapshot to continue them from: only a new run, which deletes them, can go further);
+    ``step`` and ``last_eval`` from eval.csv."""
 
     state: str
     step: int
@@ -327,7 +396,15 @@ def status(folder: Path, steps: int) -> RunStatus:
         return RunStatus("done", step, last)
     if (folder / SNAPSHOT).is_file():
         return RunStatus("partial", step, last)
+    if has_results(folder):
+        return RunStatus("kept", step, last)
     return RunStatus("new", 0, None)
+
+
+def has_results(folder: Path) -> bool:
+    """Whether a run folder holds results: an encoder.pt, a policy.pt, or an evaluation in eval.csv."""
+    folder = Path(folder)
+    return (folder / ENCODER).is_file() or (folder / POLICY).is_file() or bool(read_csv(folder / EVAL_CSV))
 
 
 # files -------------------------------------------------------------------------------------------
