@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import hashlib
 import os
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import cached_property
 from pathlib import Path
 from typing import Any, Callable, Protocol, Union, runtime_checkable
@@ -35,6 +35,8 @@ from .checkpoints import (ENCODER_FORMAT, POLICY_FORMAT, SNAPSHOT_FORMAT, Loaded
 from .checkpoints import load_policy as _load_policy
 from .envs import CODY_CAMERA, ObservationSpec
 from .errors import CheckpointError, UsageError
+from .fileio import file_digest
+from . import runs
 from .runs import encoder_file
 
 
@@ -291,16 +293,79 @@ def _is_reference(arch: dict[str, Any]) -> bool:
 def referenced_encoder(arch: dict[str, Any], policy: str | os.PathLike) -> nn.Module:
     """The frozen encoder a policy.pt names by path and digest, checked to be the one it was trained on.
 
+    The encoder is looked for where the run folder's source.json says it is relative to the
+    folder (so a moved or copied folder finds it), then at the absolute path policy.pt recorded.
+
     Raises:
-        CheckpointError: the file is missing or changed since.
+        CheckpointError: no file at either path, or the files there changed since.
     """
     side = Path(arch["sidecar"])
-    if not side.is_file():
+    found = [p for p in runs.source_candidates(Path(policy).parent, side) if p.exists()]
+    if not found:
         raise CheckpointError(f"{policy}: acts through the external encoder {side}, which is missing")
-    source = open_encoder(side)
-    if source.digest != arch["digest"]:
-        raise CheckpointError(f"{policy}: the external encoder {side} changed since this policy was trained on it")
-    return source.training_module()
+    for path in found:
+        source = open_encoder(path)
+        if source.digest == arch["digest"]:
+            return source.training_module()
+    raise CheckpointError(f"{policy}: the external encoder {found[0]} changed since this policy was trained on it")
+
+
+# the source a run started from ---------------------------------------------------------------------
+def source_digest(path: str | os.PathLike) -> str:
+    """``EncoderSource.digest`` of the source at ``path``, read off its files without loading it.
+
+    Raises:
+        CheckpointError: see ``resolve``; a file that cannot be read.
+    """
+    kind, file, _ = resolve(path)
+    try:
+        return file_digest(file) if kind.name == "cody" else external.external_digest(file)
+    except OSError as exc:
+        raise CheckpointError(f"{file}: cannot be read ({exc.strerror or exc})") from None
+
+
+def record_source(folder: Path, path: str | os.PathLike) -> None:
+    """Write ``<folder>/source.json``: the source's path relative to ``folder``, its absolute path
+    and its digest, so that the run finds it again wherever both are moved."""
+    where = Path(path).resolve()
+    runs.write_json(folder, runs.SOURCE_INFO, {
+        "path": os.path.relpath(where, Path(folder).resolve()), "absolute": str(where),
+        "digest": source_digest(where)})
+
+
+def find_source(folder: Path, recorded: str | os.PathLike) -> Path:
+    """The source encoder of the run in ``folder``, found where it is now (``_candidates``) and
+    checked against the digest source.json records (a folder written before it: the path recorded).
+
+    Raises:
+        CheckpointError: no file at any of the paths, or only files of another digest there.
+    """
+    info = runs.source_info(folder)
+    found = [p for p in runs.source_candidates(folder, recorded) if p.exists()]
+    digests = {}
+    for path in found:
+        if "digest" not in info:
+            return path
+        digests[path] = source_digest(path)
+        if digests[path] == info["digest"]:
+            return path
+    if found:
+        raise CheckpointError(f"{folder}: its source encoder {found[0]} changed since the run started "
+                              f"(digest {digests[found[0]][:12]}..., recorded {str(info['digest'])[:12]}...)")
+    raise CheckpointError(f"{folder}: its source encoder is missing (looked for "
+                          f"{', '.join(str(p) for p in runs.source_candidates(folder, recorded))})")
+
+
+def same_source(folder: Path, recorded: str, cfg: Any) -> Any:
+    """``cfg`` (a TrainConfig) with ``encoder_init`` set to ``recorded`` when it names the same
+    source by another path (the folders moved, a clone elsewhere): the file itself, or one of the
+    digest source.json records. Otherwise ``cfg`` unchanged, for the resume's check to compare."""
+    given = cfg.encoder_init
+    if not given or not recorded or given == recorded or not Path(given).exists():
+        return cfg
+    info = runs.source_info(folder)
+    same = Path(given).resolve() == Path(recorded).resolve() or source_digest(given) == info.get("digest")
+    return replace(cfg, encoder_init=recorded) if same else cfg
 
 
 def load_policy(path: str | os.PathLike, device: str | torch.device = "cpu") -> LoadedPolicy:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -81,8 +82,9 @@ def run_transfer(cfg: TransferConfig) -> TransferResult:
 
     Layout: ``<run_dir>/seed<N>/transfer/`` and ``<run_dir>/seed<N>/baseline/`` are ordinary run
     folders (same rules, resume and files as `cody train`); ``<run_dir>/seed<N>/transfer.json``
-    records the source (task, method, checkpoint) and the options of that seed, which `cody report`
-    reads; ``<run_dir>/transfer.png`` shows every seed present in ``run_dir`` (mean and 95% band).
+    records the source (task, method, checkpoint, its path relative to ``seed<N>/`` and its
+    digest) and the options of that seed, which `cody report` reads; ``--force`` first empties
+    ``seed<N>/`` (an arm this call does not train is not left from an earlier one); ``<run_dir>/transfer.png`` shows every seed present in ``run_dir`` (mean and 95% band).
     """
     cfg.validate()
     src, dst, ckpt, enc = check_pair(cfg)
@@ -101,6 +103,7 @@ def run_transfer(cfg: TransferConfig) -> TransferResult:
         source_method = trained_as({**enc.meta.get("config", {}), "method": enc.meta["method"]})
         runs.write_json(seed_dir, runs.TRANSFER_INFO, {
             "transfer": asdict(cfg), "checkpoint": str(ckpt), "source_task": src, "source_method": source_method,
+            "source_path": os.path.relpath(ckpt.resolve(), seed_dir.resolve()), "source_digest": enc.digest,
             "mode": "finetuned" if cfg.finetune else "frozen"})
         _train_arm(frozen, arm["transfer"], cfg)
         if baseline:
