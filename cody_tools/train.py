@@ -25,7 +25,7 @@ from .errors import CheckpointError, NonFiniteLossError, UsageError, WriteFailed
 from . import runs
 from .runs import EVAL_COLUMNS, TRAIN_COLUMNS, CsvLog, truncate_csv
 from .episodes import evaluate, run_episode
-from .encoders import EncoderSource, open_encoder, require_renderable
+from .encoders import EncoderSource, find_source, open_encoder, record_source, require_renderable, same_source
 from .methods import get_method
 from .metrics import MetricAccumulator
 from .progress import StepProgress
@@ -80,8 +80,11 @@ def resume_config(run_dir: Path, explicit: dict[str, Any]) -> TrainConfig:
 
     Raises:
         UsageError: no config.json, an unknown field, or a given option that contradicts the run.
+        CheckpointError: its source encoder (``encoder_init``) missing, or changed since.
     """
     saved, _ = load_run_config(run_dir)
+    if saved.encoder_init:  # where its source is now: a moved folder finds it by its relative path
+        saved = replace(saved, encoder_init=str(find_source(run_dir, saved.encoder_init)))
     for name, value in explicit.items():
         if name not in FIELD_NAMES:
             raise UsageError(f"unknown config field '{name}'")
@@ -116,7 +119,17 @@ class Trainer:
                       image_size=self.cfg.image_size, action_repeat=self.cfg.action_repeat,
                       episode_length=self.cfg.episode_length)
         self.env = make_env(self.task, seed=seeds["train_env"], **env_kw)
-        self.eval_env = make_env(self.task, seed=seeds["eval_env"], render_size=VIDEO_SIZE, **env_kw)
+        try:
+            self.eval_env = make_env(self.task, seed=seeds["eval_env"], render_size=VIDEO_SIZE, **env_kw)
+            self._build(seeds, resume)
+        except BaseException:  # a failed start closes the environments it made
+            self.env.close()
+            if hasattr(self, "eval_env"):
+                self.eval_env.close()
+            raise
+
+    def _build(self, seeds: dict[str, int], resume: bool) -> None:
+        """The rest of ``__init__``, once the environments exist."""
         source = open_encoder(self.cfg.encoder_init) if self.cfg.encoder_init else None
         frozen = self._frozen_encoder(source)
         self.agent = Agent(self.cfg, self.env.obs_shape, self.env.action_dim, self.device, encoder=frozen)
@@ -378,14 +391,31 @@ def train(cfg: TrainConfig, run_dir: str | Path | None = None, *, resume: bool =
 
 def _train_locked(resolved: TrainConfig, run_dir: Path, resume: bool, force: bool,
                   callback: Callable[[int], None] | None) -> TrainResult:
-    """``train``'s body, while this process holds the run folder's writer lock."""
+    """``train``'s body, while this process holds the run folder's writer lock.
+
+    A new run that stops before its first snapshot (a damaged source, no EGL at the first
+    evaluation, an interrupt) removes what it wrote: the same command then starts it again.
+    """
     runs.prepare(run_dir, resume, force)
+    try:
+        return _train_prepared(resolved, run_dir, resume, callback)
+    except BaseException:
+        if not resume and not (run_dir / runs.SNAPSHOT).is_file():
+            runs.discard_failed_start(run_dir)
+        raise
+
+
+def _train_prepared(resolved: TrainConfig, run_dir: Path, resume: bool,
+                    callback: Callable[[int], None] | None) -> TrainResult:
+    """``_train_locked``'s body once the folder is ready: config, run info, the trainer."""
     if resume:
         saved, legacy = load_run_config(run_dir)
         for name, value in legacy.items():
             print(f"note: {run_dir / 'config.json'} predates the field {name}; this run continues "
                   f"with {name}={value}, as it was trained", file=sys.stderr)
-        resolved = check_resume_config(saved, resolved, legacy)
+        resolved = check_resume_config(saved, same_source(run_dir, saved.encoder_init, resolved), legacy)
+    elif resolved.encoder_init:
+        record_source(run_dir, resolved.encoder_init)
     runs.write_json(run_dir, runs.CONFIG, resolved.to_dict())
     device = resolve_device(resolved.device)
     precision = precision_info(device, resolved.amp)
@@ -394,7 +424,9 @@ def _train_locked(resolved: TrainConfig, run_dir: Path, resume: bool, force: boo
     runs.write_json(run_dir, runs.RUN_INFO, {
         "device": str(device), "device_name": device_name(device), "torch": str(torch.__version__),
         "cody_tools": __version__, "threads": torch.get_num_threads(), **precision, **source_commit()})
-    trainer = Trainer(resolved, run_dir, resume, callback)
+    # the source where it is now (a moved folder finds it by its relative path and digest)
+    where = str(find_source(run_dir, resolved.encoder_init)) if resume and resolved.encoder_init else None
+    trainer = Trainer(replace(resolved, encoder_init=where) if where else resolved, run_dir, resume, callback)
     try:
         return trainer.run()
     finally:
