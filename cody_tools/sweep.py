@@ -2,7 +2,8 @@
 
 Each run is one Ray task that calls the same ``train()`` as `cody train` and writes the usual
 run folder under the sweep root. Finished runs are skipped; interrupted ones resume from
-their snapshot; a failed run is reported with its error and log, and the others go on. A run
+their snapshot; a sweep never deletes results: a run that has some and no snapshot (removed to
+save disk) is skipped and reported; a failed run is reported with its error and log, and the others go on. A run
 whose Ray node is lost is resubmitted to the nodes left and resumes from its last snapshot.
 """
 
@@ -113,7 +114,7 @@ def plan(cfg: SweepConfig) -> tuple[Path, list[RunSpec]]:
 class _RunLog(io.TextIOBase):
     """``<run_dir>/sweep.log`` as a text stream that survives the start of a fresh run.
 
-    ``train(force=True)`` empties a fresh run's folder and then writes a new config.json, so
+    ``train(force=True)`` empties a fresh run's folder (one without results) and then writes a new config.json, so
     what is written before that is held here and appended to the file once a config.json
     other than the one found at the start exists (or at close).
     """
@@ -191,6 +192,8 @@ def train_one(cfg_dict: dict[str, Any], run_dir: str) -> dict[str, Any]:
     cfg = TrainConfig(**cfg_dict)
     path = Path(run_dir)
     resume = (path / runs.SNAPSHOT).is_file()
+    # results without a snapshot are never replaced: train refuses the folder, reported as failed
+    force = not resume and not runs.has_results(path)
     path.mkdir(parents=True, exist_ok=True)
     log = _RunLog(path / "sweep.log", ready=resume)
     with log, contextlib.redirect_stdout(log), contextlib.redirect_stderr(log):
@@ -198,7 +201,7 @@ def train_one(cfg_dict: dict[str, Any], run_dir: str) -> dict[str, Any]:
                  if resume else "from the start")
         print(f"sweep: {_where()}, {start}", flush=True)
         try:
-            train(cfg, path, resume=resume, force=not resume, callback=log.check)
+            train(cfg, path, resume=resume, force=force, callback=log.check)
             return {"state": "done", "error": "", "log": str(log.path)}
         except Exception as exc:  # reported; the other runs go on
             traceback.print_exc(file=log)
@@ -291,8 +294,12 @@ def run_sweep(cfg: SweepConfig, on_update: Callable[[list[RunSpec]], None] | Non
         tc = make_config(cfg.preset, task=spec.task, method=spec.method, seed=spec.seed, steps=cfg.steps,
                          progress=False, **cfg.overrides)
         configs[spec.run_dir] = tc
-        if _refresh(spec, tc.steps).state == "done":
+        st = _refresh(spec, tc.steps)
+        if st.state in ("done", "kept"):
             spec.state = "skipped"
+        if st.state == "kept":  # a run with results and no snapshot: continuing it would not be exact
+            spec.error = (f"kept: results to env step {st.step} and no {runs.SNAPSHOT} to continue them "
+                          f"from; move the folder away to train it anew")
     _write_sweep_json(root, cfg, specs)
     todo = [s for s in specs if s.state == "pending"]
     if todo:
@@ -373,11 +380,12 @@ def status_table(specs: list[RunSpec]):
 
 
 def summarize(specs: list[RunSpec]) -> str:
-    """One line of counts, one line per failed run with its error and log, and one per run that
-    was resubmitted after a lost node."""
+    """One line of counts, one line per failed run with its error and log, one per run skipped
+    for a reason (results it keeps), and one per run that was resubmitted after a lost node."""
     counts = {st: sum(s.state == st for s in specs) for st in STATES}
     lines = [", ".join(f"{n} {st}" for st, n in counts.items() if n)]
     lines += [f"failed: {s.run_dir}: {s.error} (log: {s.log})" for s in specs if s.state == "failed"]
+    lines += [f"skipped: {s.run_dir}: {s.error}" for s in specs if s.state == "skipped" and s.error]
     lines += [f"resubmitted after a lost node: {s.run_dir}: {'; '.join(s.lost_nodes)} (resumed from its last "
               f"snapshot)" for s in specs if s.lost_nodes and s.state != "failed"]
     return "\n".join(lines)
