@@ -15,7 +15,7 @@ import numpy as np
 from .errors import UsageError
 from .analysis.plots import mean_band, new_figure, save_figure
 from .analysis.rl_stats import Estimate, iqm, last_mean, probability_of_improvement
-from .fileio import atomic_write_text
+from .fileio import atomic_write_text, file_digest
 from . import runs as run_files
 from .config import PRESETS, legacy_fields, preset_of
 from .method_table import METHODS, trained_as
@@ -92,33 +92,46 @@ def _transfer_info(path: Path) -> dict:
 
 def _transfer_source(cfg: dict, path: Path) -> tuple[str, str | None]:
     """(method, task) of a transfer run's encoder: from its seed's transfer.json, else the
-    source run's config.json, else the source folder's name (``<task>-<method>[-seed<N>]``);
-    (folder name, None) when none of them tells."""
+    source run's config.json (in a folder ``_source_folders`` finds), else the recorded source
+    folder's name (``<task>-<method>[-seed<N>]``); (folder name, None) when none of them tells."""
     data = _transfer_info(path)
     if "source_task" in data and "source_method" in data:
         return data["source_method"], data["source_task"]
+    for src in _source_folders(cfg, path):
+        if (src / run_files.CONFIG).is_file():
+            data = run_files.read_json(src)
+            if "task" in data and "method" in data:
+                return trained_as(data), data["task"]
     src = Path(cfg["encoder_init"]).parent
-    if (src / run_files.CONFIG).is_file():
-        data = run_files.read_json(src)
-        if "task" in data and "method" in data:
-            return trained_as(data), data["task"]
     parsed = run_files.parse_run_name(src.name, TASKS, METHODS)
     return (parsed[1], parsed[0]) if parsed else (src.name, None)
 
 
-def _source_folders(cfg: dict, path: Path) -> list[tuple[Path, bool]]:
-    """Folders that may hold the source run, each with whether it is only a shipped folder of the
-    same name: the recorded encoder's folder (config.json, then transfer.json), then
-    ``checkpoints/<that name>`` here and in the repository (for a path recorded on another machine)."""
-    recorded = [Path(cfg["encoder_init"])]
-    if _transfer_info(path).get("checkpoint"):
-        recorded.append(Path(_transfer_info(path)["checkpoint"]))
-    found = [(p.parent, False) for p in recorded]
-    # a relative path was relative to where `cody transfer` ran: here, or the repository's root
-    found += [(SHIPPED_ROOT.parent / p.parent, False) for p in recorded if not p.is_absolute()]
-    for root in (run_files.ROOT, SHIPPED_ROOT):
-        found += [(root / p.parent.name, True) for p in recorded]
-    return found
+def _recorded_match(path: Path, digest: object) -> bool:
+    """Whether ``path`` holds the source a digest was recorded of (no digest: whether it exists)."""
+    if not isinstance(digest, str):
+        return path.exists()
+    file = run_files.encoder_file(path)
+    return file.is_file() and file_digest(file) == digest
+
+
+def _source_folders(cfg: dict, path: Path) -> list[Path]:
+    """Folders that may hold the source run, each by a path the run recorded, never guessed from a
+    name: the arm's source.json path (relative to the arm) and the seed's transfer.json
+    source_path (relative to the seed folder), each only where the file there has the digest
+    recorded beside it; then, for folders of older versions, config.json's encoder_init and
+    transfer.json's checkpoint (a relative one was relative to where `cody transfer` ran: here,
+    or the repository's root)."""
+    info, side = _transfer_info(path), run_files.source_info(path)
+    found = []
+    if isinstance(side.get("path"), str) and _recorded_match(path / side["path"], side.get("digest")):
+        found.append(path / side["path"])
+    if isinstance(info.get("source_path"), str) and \
+            _recorded_match(path.parent / info["source_path"], info.get("source_digest")):
+        found.append(path.parent / info["source_path"])
+    recorded = [Path(cfg["encoder_init"])] + ([Path(info["checkpoint"])] if info.get("checkpoint") else [])
+    found += recorded + [SHIPPED_ROOT.parent / p for p in recorded if not p.is_absolute()]
+    return [p if p.is_dir() else p.parent for p in found]
 
 
 def _env_steps(folder: Path) -> int | None:
@@ -138,15 +151,15 @@ def _env_steps(folder: Path) -> int | None:
 def source_text(cfg: dict, path: Path) -> str:
     """What a run was given before its task: "none" from scratch, else e.g. "100K env steps of
     cartpole-balance (cody), frozen", the budget read off the source run's files ("env steps
-    unknown" without them; a trailing "†" when they came from a shipped folder of the same name)."""
+    unknown" when no path the run recorded leads to them)."""
     if not cfg.get("encoder_init"):
         return "none"
     method, task = _transfer_source(cfg, path)
     what = f"{task} ({method})" if task else method
-    for folder, by_name in _source_folders(cfg, path):
+    for folder in _source_folders(cfg, path):
         steps = _env_steps(folder)
         if steps is not None:
-            return f"{step_label(steps)} env steps of {what}, {_mode(cfg)}" + (" †" if by_name else "")
+            return f"{step_label(steps)} env steps of {what}, {_mode(cfg)}"
     return f"{what} (env steps unknown), {_mode(cfg)}"
 
 
@@ -278,11 +291,7 @@ def _cell(group: list[Run], step: int) -> Cell:
 
 
 def pooled_source(sources: list[str]) -> str:
-    """One arm's source column: its seeds' source texts, each once; texts that differ only in
-    the "†" (one seed's recorded folder exists on this machine, another's is read by name) are one."""
-    plain = sorted({s.removesuffix(" †") for s in sources})
-    if len(plain) == 1:
-        return plain[0] + (" †" if any(s.endswith(" †") for s in sources) else "")
+    """One arm's source column: its seeds' source texts, each once."""
     return "; ".join(sorted(set(sources)))
 
 
@@ -324,8 +333,6 @@ TABLE_NOTES = (
     "cannot reach past the lowest and highest seed and is no more than a rough range. last 3: per "
     "seed, the mean of its last three evaluations at or before the step, then the mean over seeds. "
     "source: what the arm was given before the target task (none: from scratch).")
-SHIPPED_NOTE = ("† env steps read off the shipped checkpoints/ folder of the recorded encoder's folder "
-                "name: the recorded path does not exist here.")
 PAIR_NOTES = (
     "P(A > B): the probability that a seed of A ends above a seed of B at the step, ties counting "
     "half (rliable's probability of improvement; 0.5: no difference, 1: every seed of A above every "
@@ -355,8 +362,6 @@ def table_markdown(tab: dict, steps: list[int], paper: bool, pairs: list[Pair] |
     if any(c.missing for c in cells):
         lines.append("\\* some runs have no evaluation at this step yet; the value uses their last "
                      "evaluation before it (see `missing` in table.csv).")
-    if any("†" in c.source for c in cells):
-        lines.append(SHIPPED_NOTE)
     pairs = improvement_rows(tab, steps) if pairs is None else pairs
     if pairs:
         lines += ["", pairs_markdown(pairs), "", PAIR_NOTES]

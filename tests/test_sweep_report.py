@@ -397,20 +397,19 @@ def test_shipped_transfer_sources():
     sources: dict[tuple[str, str], list[str]] = {}
     for r in find_runs(docs / "transfer-cartpole") + find_runs(docs / "transfer-walker"):
         sources.setdefault((r.task, r.method), []).append(r.source)
-    # cartpole's runs recorded other clones' absolute paths (that may or may not exist on this
-    # machine): the budget comes from the shipped folder of that name, and the arm says so once
+    # cartpole's cody runs recorded another clone's absolute path and nothing else: a folder of
+    # the same name is not taken for it (the report never guesses a source by name)
     assert pooled_source(sources[("cartpole-swingup", "transfer[frozen cody from cartpole-balance]")]) == \
-        f"{steps['cartpole-balance-cody']}K env steps of cartpole-balance (cody), frozen †"
+        "cartpole-balance (cody) (env steps unknown), frozen"
     assert pooled_source(sources[("walker-run", "transfer[frozen cody from walker-walk]")]) == \
         f"{steps['walker-walk-cody']}K env steps of walker-walk (cody), frozen"
     assert set(sources[("cartpole-swingup", "pixel-sac")]) == {"none"}
 
 
-def test_pooled_source_counts_a_dagger_difference_once():
+def test_pooled_source_names_each_text_once():
     from cody_tools.report import pooled_source
 
-    assert pooled_source(["100K env steps of a (cody), frozen", "100K env steps of a (cody), frozen †"]) == \
-        "100K env steps of a (cody), frozen †"
+    assert pooled_source(["100K env steps of a (cody), frozen"] * 2) == "100K env steps of a (cody), frozen"
     assert pooled_source(["none", "none"]) == "none"
     assert pooled_source(["none", "50K env steps of a (rad), frozen"]) == "50K env steps of a (rad), frozen; none"
 
