@@ -13,7 +13,7 @@ named by the absolute index of its next item; the items present are
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Iterable
 
 import numpy as np
 import torch
@@ -159,6 +159,36 @@ class ReplayBuffer:
     def _lo(self) -> int:
         """Absolute index of the oldest item present."""
         return max(self._first, self._n - self._r)
+
+    @property
+    def n(self) -> int:
+        """Items ever written: the absolute index the next item gets."""
+        return self._n
+
+    @property
+    def oldest(self) -> int:
+        """Absolute index of the oldest item present."""
+        return self._lo()
+
+    @property
+    def episode_start(self) -> int:
+        """Absolute index of the current episode's first item (``n`` before any episode)."""
+        return self._n - 1 - self._episode_step if self._episode_step >= 0 else self._n
+
+    @property
+    def episode_step(self) -> int:
+        """Step in episode of the last item written (-1 before any episode)."""
+        return self._episode_step
+
+    @property
+    def rng_state(self) -> dict[str, Any]:
+        """The sampling Generator's bit-generator state (what ``state_dict`` saves as ``rng``)."""
+        return self._rng.bit_generator.state
+
+    @property
+    def has_latents(self) -> bool:
+        """Whether the buffer keeps a latent beside each item."""
+        return self._latent is not None
 
     def __len__(self) -> int:
         """Number of valid (sampleable) transitions."""
@@ -319,6 +349,62 @@ class ReplayBuffer:
             arrays["latent"] = self._latent
         return arrays
 
+    def layout(self) -> dict[str, Any]:
+        """The fields a saved state must agree on (plus the capacity), as ``state_dict`` names them."""
+        return {"capacity": self._capacity, "item_shape": list(self._item_shape),
+                "item_dtype": self._item_dtype.str, "action_dim": self._action_dim, "frame_stack": self._k}
+
+    def check_layout(self, state: dict[str, Any]) -> None:
+        """Refuse a saved state of another item shape, dtype, action size or frame stack.
+
+        Raises:
+            ValueError: If the layouts are incompatible.
+        """
+        saved = (
+            tuple(state["item_shape"]),
+            np.dtype(state["item_dtype"]),
+            int(state["action_dim"]),
+            int(state["frame_stack"]),
+        )
+        mine = (self._item_shape, self._item_dtype, self._action_dim, self._k)
+        if saved != mine:
+            raise ValueError(f"incompatible replay state: saved {saved}, buffer {mine}")
+
+    def arrays(self, start: int, stop: int, names: Iterable[str] | None = None) -> dict[str, np.ndarray]:
+        """Copies of the per-item arrays of absolute indices ``[start, stop)``, by their key in
+        ``state_dict`` (those in ``names``, default all).
+
+        Raises:
+            ValueError: If the range is not among the items present.
+        """
+        if not self._lo() <= start <= stop <= self._n:
+            raise ValueError(f"items [{start}, {stop}) are not all present (present: [{self._lo()}, {self._n}))")
+        slots = np.arange(start, stop) % self._r
+        fields = self._arrays()
+        return {name: fields[name][slots] for name in (fields if names is None else names)}
+
+    def load_ranges(self, n: int, oldest: int, episode_step: int, rng: dict[str, Any],
+                    ranges: Iterable[tuple[int, dict[str, np.ndarray]]]) -> None:
+        """Rebuild the ring from saved counters and ranges of items, as ``load_state_dict`` would.
+
+        Args:
+            n: Items ever written.
+            oldest: Absolute index of the oldest item saved.
+            episode_step: Step in episode of the last item.
+            rng: The sampling Generator's bit-generator state.
+            ranges: (first absolute index, arrays by their key in ``state_dict``), read one at a
+                time; items before the oldest this ring keeps are skipped.
+        """
+        self._n = int(n)
+        self._first = max(int(oldest), self._n - self._r, 0)
+        fields = self._arrays()
+        for first, arrays in ranges:
+            for name, dest in fields.items():
+                self._write_window(dest, [arrays[name]], int(first), self._first)
+        self._episode_step = int(episode_step)
+        self._starts = sum(int(np.count_nonzero(self._step[p] == 0)) for p in self._pieces())
+        self._rng.bit_generator.state = rng
+
     def state_dict(self) -> dict[str, Any]:
         """The filled part of the buffer, oldest first, plus counters and RNG state.
 
@@ -332,24 +418,20 @@ class ReplayBuffer:
         """
         pieces = self._pieces()
         return {
-            "capacity": self._capacity,
-            "item_shape": list(self._item_shape),
-            "item_dtype": self._item_dtype.str,
-            "action_dim": self._action_dim,
-            "frame_stack": self._k,
+            **self.layout(),
             "n": self._n,
             "episode_step": self._episode_step,
             **{name: [torch.from_numpy(array[p]) for p in pieces] for name, array in self._arrays().items()},
             "rng": self._rng.bit_generator.state,
         }
 
-    def _write_window(self, dest: np.ndarray, pieces: list[torch.Tensor], first: int, lo: int) -> None:
+    def _write_window(self, dest: np.ndarray, pieces: list[torch.Tensor | np.ndarray], first: int, lo: int) -> None:
         """Write saved items with absolute indices ``first, first + 1, ...`` into their slots,
         skipping those before ``lo`` (a smaller ring keeps the newest); piece by piece, so no
         concatenated copy is made."""
         a = first
         for piece in pieces:
-            arr = piece.numpy()
+            arr = piece.numpy() if isinstance(piece, torch.Tensor) else piece
             start, end = max(a, lo), a + len(arr)
             while start < end:  # split where the ring wraps
                 slot = start % self._r
@@ -370,15 +452,7 @@ class ReplayBuffer:
         Raises:
             ValueError: If the layouts are incompatible.
         """
-        saved = (
-            tuple(state["item_shape"]),
-            np.dtype(state["item_dtype"]),
-            int(state["action_dim"]),
-            int(state["frame_stack"]),
-        )
-        mine = (self._item_shape, self._item_dtype, self._action_dim, self._k)
-        if saved != mine:
-            raise ValueError(f"incompatible replay state: saved {saved}, buffer {mine}")
+        self.check_layout(state)
         n = int(state["n"])
         fields = self._arrays()
         if ("latent" in fields) != ("latent" in state):
