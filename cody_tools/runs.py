@@ -1,9 +1,9 @@
 """Run folders: their names, their files, and their status. The one place that knows them.
 
 A run folder (what ``cody train`` writes) holds ``config.json``, ``run_info.json``,
-``train.csv``, ``eval.csv``, ``encoder.pt``, ``policy.pt``, ``snapshot.pt``, ``tb/`` (TensorBoard),
-``videos/`` and, once a tool has analysed it, ``analysis/`` (with the rollout cache in
-``analysis/cache/``). Sweeps live under ``checkpoints/sweeps/``. train, transfer, sweep, report
+``train.csv``, ``eval.csv``, ``encoder.pt``, ``policy.pt``, ``snapshot.pt``, ``replay/`` (the
+replay's episode files, which the snapshot lists), ``tb/`` (TensorBoard), ``videos/`` and, once
+a tool has analysed it, ``analysis/`` (with the rollout cache in ``analysis/cache/``). Sweeps live under ``checkpoints/sweeps/``. train, transfer, sweep, report
 and the analysis tools name, read and judge run folders through this module.
 """
 
@@ -32,6 +32,8 @@ from .fileio import atomic_write_text, read_json_object
 ROOT = Path("checkpoints")
 CONFIG, RUN_INFO, TRAIN_CSV, EVAL_CSV = "config.json", "run_info.json", "train.csv", "eval.csv"
 ENCODER, POLICY, SNAPSHOT = "encoder.pt", "policy.pt", "snapshot.pt"
+# the replay's completed episodes, one compressed file each (replay_files.EpisodeStore)
+REPLAY = "replay"
 # evaluation videos (videos/eval_<step>.mp4) and `cody video`'s default output
 VIDEOS = "videos"
 # TensorBoard events; what the analysis tools write (tsne, markov) and their rollout cache
