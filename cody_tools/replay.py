@@ -379,9 +379,13 @@ class ReplayBuffer:
         """
         if not self._lo() <= start <= stop <= self._n:
             raise ValueError(f"items [{start}, {stop}) are not all present (present: [{self._lo()}, {self._n}))")
-        slots = np.arange(start, stop) % self._r
         fields = self._arrays()
-        return {name: fields[name][slots] for name in (fields if names is None else names)}
+        names = list(fields if names is None else names)
+        if start == stop:  # an empty view: an empty copy has zero strides, which torch cannot view as bytes
+            return {name: fields[name][:0] for name in names}
+        a, b = start % self._r, start % self._r + stop - start
+        pieces = [slice(a, b)] if b <= self._r else [slice(a, self._r), slice(0, b - self._r)]
+        return {name: np.concatenate([fields[name][p] for p in pieces]) for name in names}
 
     def load_ranges(self, n: int, oldest: int, episode_step: int, rng: dict[str, Any],
                     ranges: Iterable[tuple[int, dict[str, np.ndarray]]]) -> None:
