@@ -30,6 +30,7 @@ from .methods import get_method
 from .metrics import MetricAccumulator
 from .progress import StepProgress
 from .replay import ReplayBuffer
+from .replay_files import EpisodeStore, is_episode_state
 from .seeding import derived_seeds, rng_state, seed_everything, set_rng_state
 from .train_command import TrainCommand  # the options of run_train (torch-free; re-exported)
 from .media import record_episode, tensorboard_can_show_videos, write_video
@@ -125,6 +126,7 @@ class Trainer:
                                    self.env.action_dim, self.env.frame_stack, device=self.device,
                                    seed=seeds["replay"],
                                    latent_dim=self.agent.encoder.latent_dim if self.agent.caches_latents else 0)
+        self.replay_store = EpisodeStore(self.run_dir / runs.REPLAY)  # completed episodes, written once
         if source is not None and frozen is None:
             self._init_encoder(source)
         self.action_rng = np.random.default_rng(seeds["train_env"])
@@ -187,8 +189,11 @@ class Trainer:
 
     def save_checkpoints(self) -> None:
         """encoder.pt, policy.pt and snapshot.pt, written all or nothing: a write that fails
-        (a full disk) keeps the previous three and stops the run (WriteFailedError)."""
+        (a full disk) keeps the previous three and stops the run (WriteFailedError). The replay's
+        completed episodes go to replay/ first, once each; the snapshot lists them."""
         agent, meta = self.agent, self._meta()
+        self.replay_store.flush(self.replay)
+        replay = self.replay_store.state(self.replay)
         files = []
         if stores_weights(agent.encoder):  # an external encoder stays in its own file
             files.append((self.run_dir / runs.ENCODER, encoder_payload(agent.encoder, meta, agent.checkpoint_extras())))
@@ -197,11 +202,12 @@ class Trainer:
             "config": self.cfg.to_dict(), "env_step": self.env_step, "episode": self.episode,
             "next_eval": self.next_eval, "wall_time": self.wall_time(), "last_eval": self.last_eval,
             "last_eval_step": self.last_eval_step,
-            "agent": agent.state_dict(), "replay": self.replay.state_dict(), "rng": rng_state(),
+            "agent": agent.state_dict(), "replay": replay, "rng": rng_state(),
             "action_rng": self.action_rng.bit_generator.state,
             "env_rng": {"train": self.env.random_state(), "eval": self.eval_env.random_state()},
         })))
         save_files(files)
+        self.replay_store.prune(replay)
 
     def _restore(self) -> None:
         path = self.run_dir / runs.SNAPSHOT
@@ -209,7 +215,10 @@ class Trainer:
         try:
             check_shapes(self.agent.state_dict(), snap["agent"], path, "agent")
             self.agent.load_state_dict(snap["agent"])
-            self.replay.load_state_dict(snap["replay"])
+            if is_episode_state(snap["replay"]):
+                self.replay_store.restore(self.replay, snap["replay"])
+            else:  # a whole-replay snapshot, as written before episode files
+                self.replay.load_state_dict(snap["replay"])
         except CheckpointError:
             raise
         except (KeyError, IndexError, TypeError, ValueError, RuntimeError) as exc:
@@ -328,6 +337,7 @@ class Trainer:
                     step = self.env.reset()
                     z = self._latent(step.obs)
                     self.replay.start_episode(step.item, z)
+                    self.replay_store.flush(self.replay)
                     ep_return, ep_t0, ep_start = 0.0, time.perf_counter(), self.env_step
                 if self.env_step >= self.next_eval:
                     acc.check_finite()
