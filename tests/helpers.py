@@ -127,3 +127,21 @@ def shipped_copy(name: str, folder) -> "Path":
     from pathlib import Path
 
     return run_copy(Path(__file__).resolve().parent.parent / "checkpoints" / name, Path(folder) / name)
+
+
+def saved_replay(run) -> "ReplayBuffer":
+    """The replay of run folder ``run``'s snapshot.pt, rebuilt from its episode files."""
+    from pathlib import Path
+
+    import numpy as np
+
+    from cody_tools.checkpoints import load_snapshot
+    from cody_tools.replay import ReplayBuffer
+    from cody_tools.replay_files import EpisodeStore
+
+    state = load_snapshot(Path(run) / "snapshot.pt")["replay"]
+    latent_dim = state["current"]["latent"].shape[1] if state["latents"] else 0
+    buf = ReplayBuffer(state["capacity"], tuple(state["item_shape"]), np.dtype(state["item_dtype"]),
+                       state["action_dim"], state["frame_stack"], latent_dim=latent_dim)
+    EpisodeStore(Path(run) / "replay").restore(buf, state)
+    return buf

@@ -181,7 +181,7 @@ def test_markov_compares_an_external_encoder_with_the_shipped_cody(exported, tmp
 
 
 def test_transfer_trains_heads_on_the_frozen_external_encoder(exported, tmp_path, monkeypatch):
-    from helpers import tiny_config
+    from helpers import saved_replay, tiny_config
 
     from cody_tools.checkpoints import load_snapshot
     from cody_tools.encoders import load_policy
@@ -200,7 +200,8 @@ def test_transfer_trains_heads_on_the_frozen_external_encoder(exported, tmp_path
     # float32 conv in other batch sizes: equal to rounding (1e-6 seen with one thread)
     np.testing.assert_allclose(np.stack([z for _, z in encoded]), ext.encode(obs), rtol=DRQ_TOL, atol=DRQ_TOL)
     snap = load_snapshot(run / "snapshot.pt")
-    cached = torch.cat(list(snap["replay"]["latent"])).numpy()
+    replay = saved_replay(run)
+    cached = replay.arrays(replay.oldest, replay.n)["latent"]
     np.testing.assert_array_equal(cached, np.stack([z for _, z in encoded]))
     # the network is held frozen: its weights in the snapshot are the exported ones, bit for bit
     exported_weights = ext.encoder.state_dict()

@@ -56,8 +56,9 @@ def test_a_snapshot_past_the_limit_stops_the_run_and_resume_continues(tmp_path):
     train(cfg, run)
     names = (runs.ENCODER, runs.POLICY, runs.SNAPSHOT)
     before = {n: (run / n).read_bytes() for n in names}
-    # above every other file the run writes, below the snapshot of the evaluation at 320
-    limit = len(before[runs.SNAPSHOT]) + 100_000
+    # above every other file the run writes (episode files included), below the snapshot of the
+    # evaluation at 320 (about as large as that of 160: it holds no completed episode)
+    limit = len(before[runs.SNAPSHOT]) - 10_000
     assert max(len(before[runs.ENCODER]), len(before[runs.POLICY])) < limit
     out = limited(CODY, limit, "train", "--run-dir", str(run), "--resume", "--steps", "320", "--no-progress")
     lines = out.stderr.strip().splitlines()
@@ -66,7 +67,7 @@ def test_a_snapshot_past_the_limit_stops_the_run_and_resume_continues(tmp_path):
     assert "it needs" in lines[0] and "--resume" in lines[0]
     # all or nothing: the three files of step 160, byte for byte, and no partial file
     assert {n: (run / n).read_bytes() for n in names} == before
-    assert not [p.name for p in run.iterdir() if p.name.endswith(".tmp")]
+    assert not [p.name for p in run.rglob("*.tmp")]
     assert load_snapshot(run / runs.SNAPSHOT)["env_step"] == 160
     assert load_encoder(run / runs.ENCODER).meta["env_step"] == 160
     assert load_policy(run / runs.POLICY).meta["env_step"] == 160

@@ -84,7 +84,8 @@ def test_frozen_transfer_run_caches_latents_and_resumes_with_them(smoke_run, tmp
         train(cfg, run, callback=interrupt_at(120))
     assert seen and all(seen), "every update trained on cached latents"
     replay = load_snapshot(run / "snapshot.pt")["replay"]
-    assert "latent" in replay and sum(p.shape[0] for p in replay["latent"]) == replay["n"]
+    # the latents go with the frames: in the episode files and the open episode's arrays
+    assert replay["latents"] and len(replay["current"]["latent"]) == replay["n"] - replay["current_first"]
     result = train(tiny_config("pixel-sac", steps=240, encoder_init=str(smoke_run / "encoder.pt"),
                                freeze_encoder=True, tensorboard=False), run, resume=True)
     assert result.env_step == 240 and all(seen)

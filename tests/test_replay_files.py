@@ -7,17 +7,21 @@ past their snapshot, and with the old whole-replay snapshot format.
 
 from __future__ import annotations
 
+import csv
 import io
 import shutil
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 import pytest
 import torch
 
-from cody_tools import CheckpointError
+from cody_tools import CheckpointError, train
+from cody_tools.checkpoints import load_snapshot
 from cody_tools.replay import ReplayBuffer
 from cody_tools.replay_files import EpisodeStore, file_name, is_episode_state
+from helpers import Interrupt, interrupt_at, save_edited, saved_replay, tiny_config
 
 ITEM = (3, 6, 6)
 ACTION_DIM = 2
@@ -199,3 +203,89 @@ def test_a_state_of_another_layout_is_refused(tmp_path):
         EpisodeStore(tmp_path / "replay").restore(other, state)
     with pytest.raises(ValueError, match="latents saved and expected differ"):
         EpisodeStore(tmp_path / "replay").restore(make(latent_dim=LATENT), state)
+
+
+# end to end: resume through the Trainer -----------------------------------------------------------
+CFG = tiny_config("cody", steps=320, tensorboard=False)
+VARYING = ("wall_time", "steps_per_s")  # columns that tell the machine's speed, not the run
+
+
+def rows(path: Path) -> list[dict]:
+    with path.open(newline="") as f:
+        return [{k: v for k, v in r.items() if k not in VARYING} for r in csv.DictReader(f)]
+
+
+def raw(path: Path) -> dict:
+    return torch.load(path, map_location="cpu", weights_only=True)
+
+
+def assert_same_run(a: Path, b: Path) -> None:
+    """Same train.csv rows (returns and losses), eval.csv returns, final agent and replay."""
+    assert rows(a / "train.csv") == rows(b / "train.csv")
+    assert rows(a / "eval.csv") == rows(b / "eval.csv")
+    sa, sb = load_snapshot(a / "snapshot.pt"), load_snapshot(b / "snapshot.pt")
+    torch.testing.assert_close(sa["agent"], sb["agent"], rtol=0, atol=0)
+    assert_same_ring(saved_replay(a), saved_replay(b))
+
+
+@pytest.fixture(scope="module")
+def at_160(tmp_path_factory) -> Path:
+    """A run folder trained to 160 env steps (snapshot at 160, episode files in replay/)."""
+    torch.set_num_threads(1)
+    run = tmp_path_factory.mktemp("ref") / "run"
+    train(replace(CFG, steps=160), run)
+    return run
+
+
+@pytest.fixture(scope="module")
+def reference(at_160, tmp_path_factory) -> Path:
+    """``at_160`` resumed to 320: the run never interrupted past its snapshot."""
+    run = tmp_path_factory.mktemp("ref") / "run"
+    shutil.copytree(at_160, run)
+    train(CFG, run, resume=True)
+    return run
+
+
+def test_a_run_snapshots_its_replay_as_episode_files(at_160):
+    snap = raw(at_160 / "snapshot.pt")
+    state = snap["replay"]
+    assert is_episode_state(state) and state["n"] == 160 // 8 + 3
+    # two finished episodes of 11 items in files; the one begun at 160 is in the snapshot
+    assert [(f["first"], f["count"]) for f in state["files"]] == [(0, 11), (11, 11)]
+    assert len(state["current"]["items"]) == 1
+    assert sorted(p.name for p in (at_160 / "replay").iterdir()) == [f["name"] for f in state["files"]]
+
+
+def test_a_killed_run_resumes_exactly_as_one_never_interrupted(reference, tmp_path):
+    run = tmp_path / "run"
+    with pytest.raises(Interrupt):
+        train(CFG, run, callback=interrupt_at(240))
+    # the episode begun at 160 ended at 240 and was written, after the snapshot at 160
+    assert load_snapshot(run / "snapshot.pt")["env_step"] == 160 and len(list((run / "replay").iterdir())) == 3
+    result = train(CFG, run, resume=True)
+    assert result.env_step == 320
+    assert_same_run(reference, run)
+
+
+def test_an_old_whole_replay_snapshot_resumes_and_continues_identically(at_160, reference, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(at_160, run)
+    data, old = raw(run / "snapshot.pt"), saved_replay(run)
+    save_edited({**data, "replay": old.state_dict()}, run / "snapshot.pt")  # as snapshots were written
+    shutil.rmtree(run / "replay")
+    assert not is_episode_state(raw(run / "snapshot.pt")["replay"])
+    result = train(CFG, run, resume=True)
+    assert result.env_step == 320
+    assert is_episode_state(raw(run / "snapshot.pt")["replay"])
+    assert_same_run(reference, run)
+
+
+def test_a_resume_missing_an_episode_file_is_refused_naming_it(at_160, tmp_path):
+    run = tmp_path / "run"
+    shutil.copytree(at_160, run)
+    path = run / "replay" / file_name(11)
+    path.unlink()
+    with pytest.raises(CheckpointError) as err:
+        train(CFG, run, resume=True)
+    msg = str(err.value)
+    assert "\n" not in msg and str(path) in msg and "missing" in msg, msg
