@@ -254,3 +254,30 @@ def test_time_limit_of_seconds_exits_75_and_resumes_exactly(tmp_path):
     assert whole.returncode == 0, err
     for name in ("eval.csv", "train.csv"):
         assert rows(run / name) == rows(tmp_path / "whole" / name), name
+
+
+# --- cody transfer ------------------------------------------------------------------------------
+TRANSFER_TINY = ["--episode-length", "80", "--init-steps", "40", "--eval-every", "160", "--eval-episodes", "1",
+                 "--batch-size", "8", "--replay-capacity", "1000", "--hidden-dim", "32", "--video-every", "0",
+                 "--no-tensorboard", "--no-progress"]
+
+
+def test_transfer_stops_on_its_time_limit_and_the_printed_command_continues(smoke_run, tmp_path, capsys):
+    """`cody transfer --time-limit`: the frozen arm stops with a snapshot, exit 75 and the command;
+    that command (here to a few steps past the stop) finishes the arm and the baseline."""
+    from cody_cli.main import run
+
+    out = tmp_path / "t"
+    args = ["transfer", "--src", "cartpole-swingup", "--dst", "cartpole-balance", "--ckpt", str(smoke_run),
+            "--steps", "100000", "--run-dir", str(out), *TRANSFER_TINY, "--time-limit", "20s"]
+    assert run(args) == EX_TEMPFAIL
+    line = capsys.readouterr().err.strip().splitlines()[-1]
+    assert "seed1/transfer: stopped at env step" in line and "(time limit 20s)" in line
+    cont = line.split("continue with: ", 1)[1]
+    assert cont.startswith("cody transfer ") and cont.endswith("--time-limit 20s --resume")
+    reached = load_snapshot(out / "seed1" / "transfer" / "snapshot.pt")["env_step"]
+    assert not (out / "seed1" / "baseline").exists()
+    steps = str((reached // 160 + 1) * 160)
+    assert run([*cont.split()[1:-3], "--steps", steps, "--resume"]) == 0
+    for arm in ("transfer", "baseline"):
+        assert load_snapshot(out / "seed1" / arm / "snapshot.pt")["env_step"] == int(steps)
