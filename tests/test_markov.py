@@ -324,6 +324,40 @@ def test_mlp_early_stops_on_whole_training_episodes(monkeypatch):
     assert any(a + b == held for i, a in enumerate(lengths) for b in lengths[i + 1:])
 
 
+def test_mlp_sees_a_new_minibatch_order_each_epoch_and_one_seed_one_fit(monkeypatch):
+    from sklearn.neural_network import MLPRegressor
+
+    import cody_tools.analysis.regress as regress
+
+    epochs: list[list[np.ndarray]] = []
+    fit, backprop = MLPRegressor.partial_fit, MLPRegressor._backprop
+
+    def one_epoch(self, x, y):
+        epochs.append([])
+        return fit(self, x, y)
+
+    def one_batch(self, x, *rest):
+        epochs[-1].append(np.array(x[:, 0]))   # each row's first input: the order the rows come in
+        return backprop(self, x, *rest)
+
+    monkeypatch.setattr(MLPRegressor, "partial_fit", one_epoch)
+    monkeypatch.setattr(MLPRegressor, "_backprop", one_batch)
+    monkeypatch.setattr(regress, "MLP_EPOCHS", 3)
+    groups = np.repeat(np.arange(10), 50)
+    rng = np.random.default_rng(2)
+    x, y = rng.normal(size=(len(groups), 4)), rng.normal(size=(len(groups), 2))
+    first = mlp_grouped(x, y, groups, seed=5)
+    orders = [np.concatenate(batches) for batches in epochs]
+    assert len(orders) == 3 and all(len(e) > 1 for e in epochs)      # several minibatches per epoch
+    assert all(np.array_equal(np.sort(o), np.sort(orders[0])) for o in orders)   # the same rows
+    assert not np.array_equal(orders[0], orders[1]) and not np.array_equal(orders[1], orders[2])
+    epochs.clear()
+    again = mlp_grouped(x, y, groups, seed=5)
+    assert all(np.array_equal(a, b) for a, b in zip(orders, [np.concatenate(e) for e in epochs]))
+    assert np.array_equal(first(x), again(x))
+    assert not np.array_equal(first(x), mlp_grouped(x, y, groups, seed=6)(x))
+
+
 def test_error_bars_are_clipped_where_the_estimate_lies_outside_its_interval(tmp_path):
     skewed = {"value": 1.0, "low": 1.2, "high": 1.5, "median": 1.3, "episodes": 10, "splits": 1, "split_sd": None}
     assert error_bar(skewed) == (0.0, pytest.approx(0.5))

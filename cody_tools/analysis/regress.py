@@ -106,7 +106,9 @@ def ridge_grouped(x: np.ndarray, y: np.ndarray, groups: np.ndarray, seed: int = 
 def mlp_grouped(x: np.ndarray, y: np.ndarray, groups: np.ndarray, seed: int = 0):
     """A (128, 128) MLP trained epoch by epoch, stopped where its error on held-out training
     episodes (``MLP_VALIDATION`` of them, at least one) stopped falling; the best epoch's weights.
-    ``predict.validation_mse`` is each target's error on those episodes at that epoch."""
+    One generator drawn from ``seed`` sets the initial weights and every epoch's minibatch order
+    (each epoch a new order; the same seed, the same fit). ``predict.validation_mse`` is each
+    target's error on those episodes at that epoch."""
     from sklearn.neural_network import MLPRegressor
     from sklearn.preprocessing import StandardScaler
 
@@ -117,7 +119,9 @@ def mlp_grouped(x: np.ndarray, y: np.ndarray, groups: np.ndarray, seed: int = 0)
     val = np.isin(groups, rng.choice(eps, max(1, int(round(MLP_VALIDATION * len(eps)))), replace=False))
     scale = StandardScaler().fit(x[~val])
     xt, xv, yt, yv = scale.transform(x[~val]), scale.transform(x[val]), y[~val], y[val]
-    net = MLPRegressor(hidden_layer_sizes=(128, 128), random_state=seed)
+    # one generator for the whole fit: an integer random_state is re-made into a fresh generator
+    # on every partial_fit, which gives every epoch the same minibatch order
+    net = MLPRegressor(hidden_layer_sizes=(128, 128), random_state=np.random.RandomState(seed))
     best, best_weights, best_mse, waited = np.inf, None, None, 0
     for _ in range(MLP_EPOCHS):
         net.partial_fit(xt, yt[:, 0] if yt.shape[1] == 1 else yt)
