@@ -7,6 +7,7 @@ import io
 import json
 import math
 from collections import defaultdict
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -47,6 +48,8 @@ class Run:
     color_method: str = ""      # the method whose palette colour the curve takes
     mode: str = "scratch"       # scratch, frozen or finetuned: the curve's line style
     encoder: str = ""           # a transfer's source encoder (its folder's name)
+    eval_every: int = 1         # env steps between its evaluations
+    budget: int | None = None   # its config's steps
 
 
 @dataclass
@@ -172,6 +175,9 @@ def _color_method(cfg: dict, path: Path) -> str:
 # config fields that only say what a run writes or where it ran, never what it learns: seeds of
 # one arm may differ in them and still pool
 OUTPUT_ONLY = frozenset({"seed", "progress", "tensorboard", "video_every", "device"})
+# the budget changes nothing before it is reached (a run extended with --resume --steps rewrites
+# it): seeds of one arm may differ in it and still pool, and the row's source says so
+BUDGET_FIELDS = frozenset({"steps"})
 PRESET_FIELDS = frozenset(k for values in PRESETS.values() for k in values) - {"steps"}
 # fields read only by auxiliary objectives and their dynamics model: no setting of a method
 # without objectives (pixel-sac, rad, state-sac, a frozen transfer's heads)
@@ -182,9 +188,9 @@ AUX_FIELDS = frozenset({"aux_lr", "encoder_update", "action_embed_dim", "action_
 
 def pooled_config(cfg: dict) -> dict[str, str]:
     """What must be equal for two runs to be seeds of one arm: every config field (a field the
-    config predates at its legacy value) except ``OUTPUT_ONLY``, and ``AUX_FIELDS`` for a run
-    that trains no auxiliary objective; values as JSON, and the encoder a transfer loaded as its
-    folder's name (one encoder, copied to two machines, is one source)."""
+    config predates at its legacy value) except ``OUTPUT_ONLY`` and ``BUDGET_FIELDS``, and
+    ``AUX_FIELDS`` for a run that trains no auxiliary objective; values as JSON, and the encoder
+    a transfer loaded as its folder's name (one encoder, copied to two machines, is one source)."""
     full = {**legacy_fields(cfg), **cfg}
     if "encoder_lr" in full and "aux_lr" not in full:   # the old name of aux_lr
         full["aux_lr"] = full.pop("encoder_lr")
@@ -192,7 +198,7 @@ def pooled_config(cfg: dict) -> dict[str, str]:
     trains_aux = method is None or bool(method.objectives)
     if full.get("encoder_init") and full.get("freeze_encoder", True):
         trains_aux = False   # frozen: only the new heads learn
-    skip = OUTPUT_ONLY | (frozenset() if trains_aux else AUX_FIELDS)
+    skip = OUTPUT_ONLY | BUDGET_FIELDS | (frozenset() if trains_aux else AUX_FIELDS)
     out = {k: json.dumps(v, sort_keys=True) for k, v in full.items() if k not in skip}
     if out.pop("encoder_init", None) is not None and full["encoder_init"]:
         out["encoder"] = Path(full["encoder_init"]).parent.name
@@ -251,7 +257,8 @@ def find_runs(root: Path) -> list[Run]:
         runs.append(Run(folder, cfg["task"], _method_label(cfg, folder), int(cfg.get("seed", 0)),
                         rows, run_files.seconds_per_1k(folder), device, _signature(cfg),
                         source_text(cfg, folder), _color_method(cfg, folder), _mode(cfg),
-                        pooled_config(cfg).get("encoder", "")))
+                        pooled_config(cfg).get("encoder", ""), eval_interval(cfg, rows),
+                        cfg["steps"] if isinstance(cfg.get("steps"), int) else None))
     name_differences(runs)
     return runs
 
@@ -262,9 +269,19 @@ def value_at(evals: list[tuple[int, float]], step: int) -> float | None:
     return before[-1] if before else None
 
 
-def reached(evals: list[tuple[int, float]], step: int, tolerance: int = 0) -> bool:
-    """Whether the run evaluated at (or within ``tolerance`` below) ``step``."""
-    return any(step - tolerance <= s <= step for s, _ in evals)
+def eval_interval(cfg: dict, evals: list[tuple[int, float]]) -> int:
+    """Env steps between a run's evaluations: its config's ``eval_every``, else the median gap
+    between its evaluations (1 with fewer than two)."""
+    if isinstance(cfg.get("eval_every"), int) and cfg["eval_every"] > 0:
+        return cfg["eval_every"]
+    gaps = np.diff([s for s, _ in evals])
+    return max(1, int(np.median(gaps))) if len(gaps) else 1
+
+
+def reached(evals: list[tuple[int, float]], step: int, interval: int = 1) -> bool:
+    """Whether the run reached ``step``: it evaluated there, or less than one evaluation
+    ``interval`` before it (a step between two of its evaluations)."""
+    return any(step - interval < s <= step for s, _ in evals)
 
 
 def _groups(runs: list[Run]) -> dict[tuple[str, str], list[Run]]:
@@ -275,24 +292,28 @@ def _groups(runs: list[Run]) -> dict[tuple[str, str], list[Run]]:
 
 
 def _cell(group: list[Run], step: int) -> Cell:
-    """Statistics over the seeds of one label at one step."""
-    vals, missing, last3 = [], [], []
-    for r in group:
-        v = value_at(r.evals, step)
-        if not reached(r.evals, step, tolerance=max(1, step // 100)):
-            missing.append(str(r.path))
-        if v is not None:
-            vals.append(v)
-            last3.append(last_mean(r.evals, step))
+    """Statistics over the seeds of one label that reached the step (``reached``); the others
+    are its ``missing``."""
+    there = [reached(r.evals, step, r.eval_every) for r in group]
+    counted = [r for r, ok in zip(group, there) if ok]
+    vals = [value_at(r.evals, step) for r in counted]
+    last3 = [last_mean(r.evals, step) for r in counted]
     mean = float(np.mean(vals)) if vals else None
     se = float(np.std(vals, ddof=1) / math.sqrt(len(vals))) if len(vals) > 1 else None  # one seed: no error
+    missing = [str(r.path) for r, ok in zip(group, there) if not ok]
     return Cell(mean, se, len(vals), len(group), missing, vals, iqm(vals) if vals else None,
-                float(np.mean(last3)) if last3 else None, pooled_source([r.source for r in group]))
+                float(np.mean(last3)) if last3 else None,
+                pooled_source([r.source for r in group], [r.budget for r in group]))
 
 
-def pooled_source(sources: list[str]) -> str:
-    """One arm's source column: its seeds' source texts, each once."""
-    return "; ".join(sorted(set(sources)))
+def pooled_source(sources: list[str], budgets: Sequence[int | None] = ()) -> str:
+    """One arm's source column: its seeds' source texts, each once, and the step budgets pooled
+    where its seeds have several, e.g. "none; budgets 100K and 200K pooled"."""
+    text = "; ".join(sorted(set(sources)))
+    distinct = [step_label(b) for b in sorted({b for b in budgets if b is not None})]
+    if len(distinct) < 2:
+        return text
+    return f"{text}; budgets {', '.join(distinct[:-1])} and {distinct[-1]} pooled"
 
 
 def table(runs: list[Run], steps: list[int]) -> dict[tuple[str, str], dict[int, Cell]]:
@@ -316,8 +337,12 @@ def _fmt_estimate(est: Estimate | None, digits: int = 0) -> str:
     return f"{est.value:.{digits}f} [{est.low:.{digits}f}, {est.high:.{digits}f}]"
 
 
+def _n_of(n: int, wanted: int) -> str:
+    return str(n) if n == wanted else f"{n} of {wanted}"
+
+
 def _fmt_n(cell: Cell) -> str:
-    return str(cell.n) if cell.n == cell.wanted else f"{cell.n} of {cell.wanted}"
+    return _n_of(cell.n, cell.wanted)
 
 
 def step_label(step: int) -> str:
@@ -326,14 +351,17 @@ def step_label(step: int) -> str:
 
 
 TABLE_NOTES = (
-    "n: seeds with an evaluation at or before the step. mean +- se: mean and standard error over "
-    "seeds of each seed's last evaluation at or before the step. IQM: interquartile mean over seeds "
+    "n: seeds that reached the step (an evaluation at it, or less than one evaluation interval "
+    "before it), \"k of m\" where some of the arm's m seeds have not; every column counts only "
+    "these seeds. mean +- se: mean and standard error over seeds of each seed's last evaluation "
+    "at or before the step. IQM: interquartile mean over seeds "
     "(rliable's 25% trimmed mean: it drops a quarter of the seeds at each end, none below 4 seeds, "
     "where it is the mean) with a 95% stratified bootstrap interval; with 2-3 seeds that interval "
     "cannot reach past the lowest and highest seed and is no more than a rough range. last 3: per "
     "seed, the mean of its last three evaluations at or before the step, then the mean over seeds. "
     "source: what the arm was given before the target task (none: from scratch).")
 PAIR_NOTES = (
+    "n (A, B): the seeds of each arm that reached the step, as in the table. "
     "P(A > B): the probability that a seed of A ends above a seed of B at the step, ties counting "
     "half (rliable's probability of improvement; 0.5: no difference, 1: every seed of A above every "
     "seed of B), with a 95% bootstrap interval that resamples each arm's seeds; with 2-3 seeds per "
@@ -360,8 +388,8 @@ def table_markdown(tab: dict, steps: list[int], paper: bool, pairs: list[Pair] |
     cells = [c for cells in tab.values() for c in cells.values()]
     lines += ["", TABLE_NOTES]
     if any(c.missing for c in cells):
-        lines.append("\\* some runs have no evaluation at this step yet; the value uses their last "
-                     "evaluation before it (see `missing` in table.csv).")
+        lines.append("\\* some seeds have not reached this step yet: they are left out of n, of "
+                     "every value and of P(A > B) (see `missing` in table.csv).")
     pairs = improvement_rows(tab, steps) if pairs is None else pairs
     if pairs:
         lines += ["", pairs_markdown(pairs), "", PAIR_NOTES]
@@ -376,8 +404,10 @@ class Pair:
     a: str
     b: str
     step: int
-    n_a: int
+    n_a: int             # seeds of A that reached the step
     n_b: int
+    runs_a: int          # all seeds of A
+    runs_b: int
     estimate: Estimate
 
 
@@ -390,7 +420,8 @@ def _arm_rank(label: str) -> int:
 
 def improvement_rows(tab: dict, steps: list[int]) -> list[Pair]:
     """P(A > B) for every pair of arms of the same task at every step, A the arm ranked first
-    (transfer, then other methods, then the pixel-sac/rad baselines; by label within a rank)."""
+    (transfer, then other methods, then the pixel-sac/rad baselines; by label within a rank),
+    over the seeds of each that reached the step (the table's n)."""
     by_task: dict[str, list[str]] = defaultdict(list)
     for task, method in tab:
         by_task[task].append(method)
@@ -402,7 +433,7 @@ def improvement_rows(tab: dict, steps: list[int]) -> list[Pair]:
                 for s in steps:
                     ca, cb = tab[(task, a)][s], tab[(task, b)][s]
                     if ca.values and cb.values:
-                        out.append(Pair(task, a, b, s, ca.n, cb.n,
+                        out.append(Pair(task, a, b, s, ca.n, cb.n, ca.wanted, cb.wanted,
                                         probability_of_improvement(ca.values, cb.values)))
     return out
 
@@ -411,19 +442,20 @@ def pairs_markdown(pairs: list[Pair]) -> str:
     """The probabilities of improvement as a Markdown table."""
     lines = ["| task | A | B | step | n (A, B) | P(A > B) [95% CI] |", "|---|---|---|---|---|---|"]
     for p in pairs:
-        lines.append(f"| {p.task} | {p.a} | {p.b} | {step_label(p.step)} | {p.n_a}, {p.n_b} | "
-                     f"{_fmt_estimate(p.estimate, 2)} |")
+        n = f"{_n_of(p.n_a, p.runs_a)}, {_n_of(p.n_b, p.runs_b)}"
+        lines.append(f"| {p.task} | {p.a} | {p.b} | {step_label(p.step)} | {n} | {_fmt_estimate(p.estimate, 2)} |")
     return "\n".join(lines)
 
 
 def pairs_csv(pairs: list[Pair]) -> str:
     buf = io.StringIO()
     w = csv.writer(buf)
-    w.writerow(["task", "a", "b", "step", "n_a", "n_b", "p_a_above_b", "low", "high"])
+    w.writerow(["task", "a", "b", "step", "n_a", "n_b", "p_a_above_b", "low", "high", "runs_a", "runs_b"])
     for p in pairs:
         e = p.estimate
         w.writerow([p.task, p.a, p.b, p.step, p.n_a, p.n_b, e.value,
-                    "" if e.low is None else e.low, "" if e.high is None else e.high])
+                    "" if e.low is None else e.low, "" if e.high is None else e.high,
+                    p.runs_a, p.runs_b])
     return buf.getvalue()
 
 
@@ -532,10 +564,11 @@ class ReportResult:
 
 
 def frozen_finals(runs: list[Run], step: int) -> dict[str, tuple[str, list[float]]]:
-    """Per frozen source encoder (folder name): its method and each seed's return at ``step``."""
+    """Per frozen source encoder (folder name): its method and the return at ``step`` of each
+    seed that reached it (``reached``)."""
     out: dict[str, tuple[str, list[float]]] = {}
     for r in runs:
-        value = value_at(r.evals, step)
+        value = value_at(r.evals, step) if reached(r.evals, step, r.eval_every) else None
         if r.mode == "frozen" and r.encoder and value is not None:
             out.setdefault(r.encoder, (r.color_method, []))[1].append(value)
     return out

@@ -172,7 +172,7 @@ def test_report_means_and_standard_errors(tmp_path):
     returns = {1: [100, 400, 800], 2: [120, 500, 900], 3: [80, 450, 850]}
     for seed, vals in returns.items():
         write_run(root, "cartpole-swingup", "cody", seed, list(zip([0, 100_000, 500_000], vals)), wall=40.0 * seed)
-    # this seed stopped early: its 500K figure is its last evaluation before, and marked
+    # this seed stopped early: it is left out at 500K, and the row says so
     write_run(root, "cartpole-swingup", "curl", 1, [(0, 50), (100_000, 300), (300_000, 600)])
     write_run(root, "cartpole-swingup", "curl", 2, [(0, 60), (100_000, 320), (500_000, 700)])
     res = make_report(root, [100_000, 500_000], tmp_path / "out")
@@ -184,7 +184,8 @@ def test_report_means_and_standard_errors(tmp_path):
         assert float(table[("cody", step)]["mean"]) == pytest.approx(mean)
         assert float(table[("cody", step)]["se"]) == pytest.approx(se)
         assert table[("cody", step)]["n_seeds"] == "3"
-    assert float(table[("curl", 500_000)]["mean"]) == pytest.approx((600 + 700) / 2)
+    assert float(table[("curl", 500_000)]["mean"]) == pytest.approx(700)
+    assert (table[("curl", 500_000)]["n_seeds"], table[("curl", 500_000)]["n_runs"]) == ("1", "2")
     assert "curl-seed1" in table[("curl", 500_000)]["missing"]
     assert table[("curl", 100_000)]["missing"] == ""
     md = res.table_md.read_text()
@@ -197,6 +198,57 @@ def test_report_means_and_standard_errors(tmp_path):
     # seconds per 1000 env steps: wall / steps * 1000, averaged over the 3 cody seeds
     assert f"{np.mean([40.0 * s / 500_000 * 1000 for s in (1, 2, 3)]):.1f}" in compute
     assert "| 14-56 |" in compute  # the paper's CoDy compute range beside the measured figure
+
+
+def test_report_counts_only_seeds_that_reached_the_step(tmp_path):
+    root = tmp_path / "runs"
+    every = dict(eval_every=5000)
+    grid = [(s, s / 100) for s in range(0, 100_001, 5000)]          # 1000 at 100K
+    for seed in (1, 2):
+        write_run(root, "cartpole-swingup", "cody", seed, [(s, v + seed) for s, v in grid], **every)
+    write_run(root, "cartpole-swingup", "cody", 3, [(0, 0), (5000, 2000), (10_000, 3000)], **every)  # still at 10K
+    write_run(root, "cartpole-swingup", "cody", 4, grid[:-1], **every)     # one evaluation short of 100K
+    for seed in (1, 2):
+        write_run(root, "cartpole-swingup", "pixel-sac", seed, [(s, v / 2) for s, v in grid], **every)
+    res = make_report(root, [7500, 100_000], tmp_path / "out", paper=False)
+    table = {(r["method"], int(r["step"])): r for r in rows(res.table_csv)}
+    late = table[("cody", 100_000)]
+    assert (late["n_seeds"], late["n_runs"]) == ("2", "4")
+    assert float(late["mean"]) == pytest.approx(1001.5) and float(late["iqm"]) == pytest.approx(1001.5)
+    assert float(late["last3_mean"]) == pytest.approx(np.mean([950 + s for s in (1, 2)]))  # 90K, 95K, 100K
+    assert "cody-seed3" in late["missing"] and "cody-seed4" in late["missing"]
+    # 7.5K lies between evaluations 5K apart: every seed's evaluation at 5K counts
+    early = table[("cody", 7500)]
+    assert early["n_seeds"] == "4" and early["missing"] == ""
+    assert float(early["mean"]) == pytest.approx((51 + 52 + 2000 + 50) / 4)
+    pairs = {(r["a"], r["b"], int(r["step"])): r for r in rows(res.improvement_csv)}
+    pair = pairs[("cody", "pixel-sac", 100_000)]
+    assert (pair["n_a"], pair["runs_a"], pair["n_b"], pair["p_a_above_b"]) == ("2", "4", "2", "1.0")
+    assert float(pairs[("cody", "pixel-sac", 7500)]["p_a_above_b"]) == 1.0
+    md = res.table_md.read_text()
+    assert "| cody | none | 100K | 2 of 4 | 1002 +- 0 * |" in md
+    assert "| cartpole-swingup | cody | pixel-sac | 100K | 2 of 4, 2 | 1.00 [1.00, 1.00] |" in md
+    assert "left out of n, of every value and of P(A > B)" in md
+
+
+def test_report_pools_seeds_of_different_budgets_and_says_so(tmp_path):
+    root = tmp_path / "runs"
+    grid = [(0, 10), (50_000, 300), (100_000, 500)]
+    write_run(root, "cartpole-swingup", "cody", 1, grid, steps=100_000, eval_every=50_000, amp=False)
+    # extended with --resume --steps 200000: its config.json says 200000 now
+    write_run(root, "cartpole-swingup", "cody", 2, grid + [(150_000, 600), (200_000, 700)], steps=200_000,
+              eval_every=50_000, amp=False)
+    # another setting: a row of its own
+    write_run(root, "cartpole-swingup", "cody", 3, grid, steps=100_000, eval_every=50_000, amp=True)
+    res = make_report(root, [100_000, 200_000], tmp_path / "out", paper=False)
+    table = {(r["method"], int(r["step"])): r for r in rows(res.table_csv)}
+    assert {m for m, _ in table} == {"cody [amp=false]", "cody [amp=true]"}
+    pooled = table[("cody [amp=false]", 100_000)]
+    assert pooled["n_seeds"] == "2" and pooled["source"] == "none; budgets 100K and 200K pooled"
+    assert table[("cody [amp=false]", 200_000)]["n_seeds"] == "1"
+    assert table[("cody [amp=true]", 100_000)]["source"] == "none"
+    assert "| cody [amp=false] | none; budgets 100K and 200K pooled | 200K | 1 of 2 | 700 * |" in \
+        res.table_md.read_text()
 
 
 def test_report_labels_what_old_runs_really_trained(tmp_path):
