@@ -13,7 +13,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import UsageError
+from .errors import CheckpointError, UsageError
+from .analysis.conjecture import Transfer
 from .analysis.plots import mean_band, new_figure, save_figure
 from .analysis.rl_stats import Estimate, iqm, last_mean, probability_of_improvement
 from .fileio import atomic_write_text, file_digest
@@ -47,7 +48,7 @@ class Run:
     source: str = "none"        # what the arm was given before the target task
     color_method: str = ""      # the method whose palette colour the curve takes
     mode: str = "scratch"       # scratch, frozen or finetuned: the curve's line style
-    encoder: str = ""           # a transfer's source encoder (its folder's name)
+    encoder: str = ""           # a transfer's source encoder (``encoder_name``)
     eval_every: int = 1         # env steps between its evaluations
     budget: int | None = None   # its config's steps
 
@@ -132,9 +133,57 @@ def _source_folders(cfg: dict, path: Path) -> list[Path]:
     if isinstance(info.get("source_path"), str) and \
             _recorded_match(path.parent / info["source_path"], info.get("source_digest")):
         found.append(path.parent / info["source_path"])
-    recorded = [Path(cfg["encoder_init"])] + ([Path(info["checkpoint"])] if info.get("checkpoint") else [])
-    found += recorded + [SHIPPED_ROOT.parent / p for p in recorded if not p.is_absolute()]
+    found += _recorded_paths(cfg, info)
     return [p if p.is_dir() else p.parent for p in found]
+
+
+def _recorded_paths(cfg: dict, info: dict) -> list[Path]:
+    """The source paths of older folders: config.json's encoder_init and transfer.json's
+    checkpoint, each relative one also from the repository's root (where `cody transfer` ran)."""
+    recorded = [Path(cfg["encoder_init"])] + ([Path(info["checkpoint"])] if info.get("checkpoint") else [])
+    return recorded + [SHIPPED_ROOT.parent / p for p in recorded if not p.is_absolute()]
+
+
+def _digest_at(paths: list[Path]) -> str | None:
+    """``encoders.source_digest`` of the first of ``paths`` that holds a readable encoder."""
+    from .encoders import source_digest
+
+    for path in paths:
+        if path.exists():
+            try:
+                return source_digest(path)
+            except (CheckpointError, UsageError):
+                continue
+    return None
+
+
+def encoder_digest(cfg: dict, path: Path) -> str | None:
+    """The digest (``EncoderSource.digest``) of the encoder the transfer run in ``path`` loaded:
+    the one its source.json or its seed's transfer.json records, else (folders of older versions)
+    that of the file at a path it recorded, where one is; None where neither tells."""
+    info = _transfer_info(path)
+    for recorded in (run_files.source_info(path).get("digest"), info.get("source_digest")):
+        if isinstance(recorded, str):
+            return recorded
+    return _digest_at(_recorded_paths(cfg, info))
+
+
+def markov_digest(row: dict) -> str | None:
+    """The encoder digest of a markov.json row: the one it records, else (files of older versions)
+    that of the file at its checkpoint path, from here or from the repository's root."""
+    if isinstance(row.get("digest"), str):
+        return row["digest"]
+    if not isinstance(row.get("checkpoint"), str):
+        return None
+    ckpt = Path(row["checkpoint"])
+    return _digest_at([ckpt] + ([] if ckpt.is_absolute() else [SHIPPED_ROOT.parent / ckpt]))
+
+
+def encoder_name(encoder_init: str) -> str:
+    """A loaded encoder's short name: its run folder's for a cody encoder.pt, else its file's stem
+    (an external encoder's sidecar and network file share it)."""
+    path = Path(encoder_init)
+    return path.parent.name if path.name == run_files.ENCODER else path.stem
 
 
 def _env_steps(folder: Path) -> int | None:
@@ -190,7 +239,8 @@ def pooled_config(cfg: dict) -> dict[str, str]:
     """What must be equal for two runs to be seeds of one arm: every config field (a field the
     config predates at its legacy value) except ``OUTPUT_ONLY`` and ``BUDGET_FIELDS``, and
     ``AUX_FIELDS`` for a run that trains no auxiliary objective; values as JSON, and the encoder
-    a transfer loaded as its folder's name (one encoder, copied to two machines, is one source)."""
+    a transfer loaded by ``encoder_name`` (one encoder, copied to two machines, is one source;
+    two external encoders in one folder are two)."""
     full = {**legacy_fields(cfg), **cfg}
     if "encoder_lr" in full and "aux_lr" not in full:   # the old name of aux_lr
         full["aux_lr"] = full.pop("encoder_lr")
@@ -201,7 +251,7 @@ def pooled_config(cfg: dict) -> dict[str, str]:
     skip = OUTPUT_ONLY | BUDGET_FIELDS | (frozenset() if trains_aux else AUX_FIELDS)
     out = {k: json.dumps(v, sort_keys=True) for k, v in full.items() if k not in skip}
     if out.pop("encoder_init", None) is not None and full["encoder_init"]:
-        out["encoder"] = Path(full["encoder_init"]).parent.name
+        out["encoder"] = encoder_name(full["encoder_init"])
     return out
 
 
@@ -563,20 +613,23 @@ class ReportResult:
     conjecture: list[Path] = field(default_factory=list)
 
 
-def frozen_finals(runs: list[Run], step: int) -> dict[str, tuple[str, list[float]]]:
-    """Per frozen source encoder (folder name): its method and the return at ``step`` of each
-    seed that reached it (``reached``)."""
-    out: dict[str, tuple[str, list[float]]] = {}
+def frozen_finals(runs: list[Run], step: int) -> list[Transfer]:
+    """Per frozen source encoder (by its digest, ``encoder_digest``; by name where it has none):
+    its method and the return at ``step`` of each seed that reached it (``reached``)."""
+    out: dict[tuple[str | None, str], Transfer] = {}
     for r in runs:
         value = value_at(r.evals, step) if reached(r.evals, step, r.eval_every) else None
         if r.mode == "frozen" and r.encoder and value is not None:
-            out.setdefault(r.encoder, (r.color_method, []))[1].append(value)
-    return out
+            digest = encoder_digest(run_files.read_json(r.path), r.path)
+            key = (digest, "" if digest else r.encoder)
+            out.setdefault(key, Transfer(r.encoder, digest, r.color_method)).finals.append(value)
+    return list(out.values())
 
 
 def conjecture_files(runs: list[Run], markov_json: Path, step: int, out: Path) -> list[Path]:
     """conjecture.md, .csv and .png: the frozen encoders' transfer return at ``step`` beside their
-    Markov measures (``analysis.conjecture``).
+    Markov measures (``analysis.conjecture``), joined by the encoder's digest (``encoder_digest``,
+    ``markov_digest``).
 
     Raises:
         UsageError: ``markov_json`` unreadable, or no frozen encoder of the runs in it.
@@ -587,7 +640,8 @@ def conjecture_files(runs: list[Run], markov_json: Path, step: int, out: Path) -
         markov = json.loads(Path(markov_json).read_text())
     except (OSError, ValueError) as e:
         raise UsageError(f"--markov {markov_json}: not a markov.json ({e})") from None
-    pts, unmatched = conjecture.points(frozen_finals(runs, step), markov)
+    rows = [{**r, "digest": markov_digest(r)} for r in markov.get("rows", []) if isinstance(r, dict)]
+    pts, unmatched = conjecture.points(frozen_finals(runs, step), {**markov, "rows": rows})
     if not pts:
         raise UsageError(f"--markov {markov_json}: none of its encoders is a frozen transfer source here "
                          f"(unmatched: {', '.join(unmatched) or 'none'})")

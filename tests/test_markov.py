@@ -16,6 +16,7 @@ from cody_tools.analysis.markov_run import error_bar, format_paired, markov_png
 from cody_tools.analysis.regress import RIDGE_ALPHAS, mlp_grouped, ridge_grouped, ridge_path
 from cody_tools.analysis.resample import VARIANCE_FLOOR, Residuals, resample_weights
 from cody_tools.errors import UsageError
+from cody_tools.fileio import file_digest
 
 
 def point_mass(episodes: int = 10, steps: int = 200, dt: float = 0.1, noise: float = 0.05, seed: int = 0):
@@ -398,6 +399,8 @@ def test_cli_markov_compares_checkpoints_on_shared_observations(smoke_run, tmp_p
     rows = [r for r in doc["rows"] if r["method"] != "reference"]
     assert len(rows) == 2 and (out / "markov.png").is_file()
     assert [r["name"] for r in doc["rows"][2:]] == [ORACLE, ACTIONS_ONLY]  # the references, on the same rows
+    # each encoder's digest, by which cody report joins it to its transfer arms (a copy: the same)
+    assert [r["digest"] for r in doc["rows"]] == [file_digest(smoke_run / "encoder.pt")] * 2 + [None, None]
     assert rows[0]["policy"] == "random actions" and rows[0]["heldout_episodes"] == 5
     # the same encoder on the same observations: the same figures (its latents come once from the
     # rollout, once re-encoded in other batches, so they agree to float rounding, not bit for bit)

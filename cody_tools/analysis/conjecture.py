@@ -32,14 +32,25 @@ MAX_EXACT = 8   # up to this many points the permutation p-value enumerates ever
 
 
 @dataclass
+class Transfer:
+    """The frozen transfer seeds on one source encoder: their returns at the step."""
+
+    name: str                          # the encoder's short name (its run folder's, a file's stem)
+    digest: str | None                 # its EncoderSource.digest (None: nothing tells it)
+    method: str
+    finals: list[float] = field(default_factory=list)
+
+
+@dataclass
 class Point:
     """One frozen encoder: its transfer return and its source-task measures."""
 
-    encoder: str                       # the source run folder's name (markov.json's row name)
+    encoder: str                       # markov.json's row name
     method: str
     n: int                             # seeds of the new heads
     transfer: Estimate                 # IQM of the final returns, with its interval
     measures: dict[str, Estimate] = field(default_factory=dict)
+    digest: str | None = None          # the encoder's digest, which joined the two
 
 
 @dataclass
@@ -89,25 +100,35 @@ def _metric(metrics: dict, key: str) -> Estimate | None:
     return None if m is None else Estimate(m["value"], m.get("low"), m.get("high"))
 
 
-def points(transfers: dict[str, tuple[str, list[float]]], markov: dict) -> tuple[list[Point], list[str]]:
-    """Join frozen-transfer finals with markov.json rows by encoder name.
+def points(transfers: list[Transfer], markov: dict) -> tuple[list[Point], list[str]]:
+    """Join frozen-transfer finals with markov.json rows by the encoder's digest (a row's
+    ``digest``), never by name: names differ between the two (a folder, a sidecar's stem, a
+    path) and two encoders may share one.
 
     Args:
-        transfers: encoder name -> (method, final returns of its seeds).
-        markov: a markov.json (``{"rows": [...]}``) of the source task.
+        transfers: the frozen transfer seeds of each source encoder.
+        markov: a markov.json (``{"rows": [...]}``) of the source task, each encoder's row with
+            its ``digest``.
 
     Returns:
-        The points, and the encoder names of either side that have no partner.
+        The points (named as markov.json names them), and the names of either side that have no
+        partner (a transfer whose digest is unknown says so).
     """
-    rows = {r["name"]: r for r in markov.get("rows", []) if "metrics" in r}
+    rows: dict[str, dict] = {}
+    for r in markov.get("rows", []):
+        if "metrics" in r and isinstance(r.get("digest"), str):
+            rows.setdefault(r["digest"], r)
     out, unmatched = [], []
-    for name, (method, finals) in sorted(transfers.items()):
-        if name not in rows:
-            unmatched.append(name)
+    for t in sorted(transfers, key=lambda t: (t.name, t.digest or "")):
+        row = rows.get(t.digest) if t.digest else None
+        if row is None:
+            unmatched.append(t.name if t.digest else f"{t.name} (its digest is unknown)")
             continue
-        measures = {key: est for key, _, _ in MEASURES if (est := _metric(rows[name]["metrics"], key))}
-        out.append(Point(name, method, len(finals), iqm(finals), measures))
-    unmatched += sorted(n for n, r in rows.items() if n not in transfers and r.get("method"))
+        measures = {key: est for key, _, _ in MEASURES if (est := _metric(row["metrics"], key))}
+        out.append(Point(row["name"], t.method, len(t.finals), iqm(t.finals), measures, t.digest))
+    joined = {t.digest for t in transfers if t.digest}
+    unmatched += sorted(r["name"] for r in markov.get("rows", []) if "metrics" in r and r.get("method")
+                        and r.get("digest") not in joined)
     return out, unmatched
 
 

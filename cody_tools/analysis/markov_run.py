@@ -132,11 +132,11 @@ def _measure_task(group: list[tuple[Path, EncoderSource]], cfg: MarkovConfig, re
                   model=cfg.model, histories=list(m.histories), splits=cfg.splits)
     for p, enc in group:
         meta = enc.meta
-        result.rows.append({"name": names[p], "checkpoint": str(p), "method": meta["method"],
+        result.rows.append({"name": names[p], "checkpoint": str(p), "digest": enc.digest, "method": meta["method"],
                             "env_step": meta["env_step"], "latent_dim": meta["latent_dim"], **common,
                             "latent_pca": _pca_record(m, names[p]), "metrics": _as_dicts(m.rows[names[p]])})
     for ref in REFERENCES:
-        result.rows.append({"name": ref, "checkpoint": None, "method": "reference", "env_step": None,
+        result.rows.append({"name": ref, "checkpoint": None, "digest": None, "method": "reference", "env_step": None,
                             "latent_dim": None, **common, "latent_pca": None, "metrics": _as_dicts(m.rows[ref])})
     for (a, b), figures in m.paired.items():
         result.paired.append({"a": a, "b": b, **common, "metrics": _as_dicts(figures)})
