@@ -16,6 +16,7 @@ from cody_tools.analysis.markov_run import error_bar, format_paired, markov_png
 from cody_tools.analysis.regress import RIDGE_ALPHAS, mlp_grouped, ridge_grouped, ridge_path
 from cody_tools.analysis.resample import VARIANCE_FLOOR, Residuals, resample_weights
 from cody_tools.errors import UsageError
+from cody_tools.fileio import file_digest
 
 
 def point_mass(episodes: int = 10, steps: int = 200, dt: float = 0.1, noise: float = 0.05, seed: int = 0):
@@ -324,6 +325,40 @@ def test_mlp_early_stops_on_whole_training_episodes(monkeypatch):
     assert any(a + b == held for i, a in enumerate(lengths) for b in lengths[i + 1:])
 
 
+def test_mlp_sees_a_new_minibatch_order_each_epoch_and_one_seed_one_fit(monkeypatch):
+    from sklearn.neural_network import MLPRegressor
+
+    import cody_tools.analysis.regress as regress
+
+    epochs: list[list[np.ndarray]] = []
+    fit, backprop = MLPRegressor.partial_fit, MLPRegressor._backprop
+
+    def one_epoch(self, x, y):
+        epochs.append([])
+        return fit(self, x, y)
+
+    def one_batch(self, x, *rest):
+        epochs[-1].append(np.array(x[:, 0]))   # each row's first input: the order the rows come in
+        return backprop(self, x, *rest)
+
+    monkeypatch.setattr(MLPRegressor, "partial_fit", one_epoch)
+    monkeypatch.setattr(MLPRegressor, "_backprop", one_batch)
+    monkeypatch.setattr(regress, "MLP_EPOCHS", 3)
+    groups = np.repeat(np.arange(10), 50)
+    rng = np.random.default_rng(2)
+    x, y = rng.normal(size=(len(groups), 4)), rng.normal(size=(len(groups), 2))
+    first = mlp_grouped(x, y, groups, seed=5)
+    orders = [np.concatenate(batches) for batches in epochs]
+    assert len(orders) == 3 and all(len(e) > 1 for e in epochs)      # several minibatches per epoch
+    assert all(np.array_equal(np.sort(o), np.sort(orders[0])) for o in orders)   # the same rows
+    assert not np.array_equal(orders[0], orders[1]) and not np.array_equal(orders[1], orders[2])
+    epochs.clear()
+    again = mlp_grouped(x, y, groups, seed=5)
+    assert all(np.array_equal(a, b) for a, b in zip(orders, [np.concatenate(e) for e in epochs]))
+    assert np.array_equal(first(x), again(x))
+    assert not np.array_equal(first(x), mlp_grouped(x, y, groups, seed=6)(x))
+
+
 def test_error_bars_are_clipped_where_the_estimate_lies_outside_its_interval(tmp_path):
     skewed = {"value": 1.0, "low": 1.2, "high": 1.5, "median": 1.3, "episodes": 10, "splits": 1, "split_sd": None}
     assert error_bar(skewed) == (0.0, pytest.approx(0.5))
@@ -364,6 +399,8 @@ def test_cli_markov_compares_checkpoints_on_shared_observations(smoke_run, tmp_p
     rows = [r for r in doc["rows"] if r["method"] != "reference"]
     assert len(rows) == 2 and (out / "markov.png").is_file()
     assert [r["name"] for r in doc["rows"][2:]] == [ORACLE, ACTIONS_ONLY]  # the references, on the same rows
+    # each encoder's digest, by which cody report joins it to its transfer arms (a copy: the same)
+    assert [r["digest"] for r in doc["rows"]] == [file_digest(smoke_run / "encoder.pt")] * 2 + [None, None]
     assert rows[0]["policy"] == "random actions" and rows[0]["heldout_episodes"] == 5
     # the same encoder on the same observations: the same figures (its latents come once from the
     # rollout, once re-encoded in other batches, so they agree to float rounding, not bit for bit)
