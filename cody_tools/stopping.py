@@ -141,12 +141,14 @@ class StopRequest:
         Raises:
             UsageError: the limit is shorter than the snapshot it must leave room for.
         """
-        if recorded_snapshot_s is not None:
+        measured = recorded_snapshot_s is not None
+        if measured:
             self.snapshot_s = max(self.snapshot_s, float(recorded_snapshot_s))
         if self.time_limit is not None and self.time_limit <= SNAPSHOT_MARGIN * self.snapshot_s:
+            took = (f"took {self.snapshot_s:.1f} s to write last time" if measured else
+                    f"is reckoned at {self.snapshot_s:.0f} s before one was measured")
             raise UsageError(f"--time-limit {format_duration(self.time_limit)} leaves no room for the final "
-                             f"snapshot, which takes about {self.snapshot_s:.1f} s here; give more than "
-                             f"{SNAPSHOT_MARGIN * self.snapshot_s:.0f} s")
+                             f"snapshot, which {took}; give more than {SNAPSHOT_MARGIN * self.snapshot_s:.0f} s")
 
     # --- signals ------------------------------------------------------------------------------
     def request(self, reason: str) -> None:

@@ -74,6 +74,13 @@ def test_continue_command_drops_force_and_adds_resume():
     assert continue_command(["transfer", "--resume", "--run-dir", "a b"]) == "cody transfer --resume --run-dir 'a b'"
 
 
+def test_a_limit_shorter_than_the_recorded_snapshot_is_refused():
+    StopRequest(40.0).check_limit()  # room for the first snapshot's 2 s reckoning
+    with pytest.raises(UsageError, match=r"--time-limit 40s leaves no room .* took 30.0 s to write last time; "
+                                         r"give more than 45 s"):
+        StopRequest(40.0).check_limit(recorded_snapshot_s=30.0)
+
+
 def test_time_limit_keeps_room_for_the_step_and_the_snapshot():
     stop = StopRequest(100.0, start=time.time())
     assert not stop.due()
