@@ -249,9 +249,16 @@ class Trainer:
         return and the metrics summed so far), so a resume continues exactly.
         """
         t0 = time.perf_counter()
-        agent, meta = self.agent, self._meta()
         self.replay_store.flush(self.replay)
         replay = self.replay_store.state(self.replay)
+        save_files(self.checkpoint_files(replay))
+        self.replay_store.prune(replay)
+        self.snapshot_s = time.perf_counter() - t0
+
+    def checkpoint_files(self, replay: dict[str, Any]) -> list[tuple[Path, dict[str, Any]]]:
+        """(path, payload) of encoder.pt (unless the encoder is external), policy.pt and
+        snapshot.pt, the snapshot holding ``replay`` as the replay's part."""
+        agent, meta = self.agent, self._meta()
         files = []
         if stores_weights(agent.encoder):  # an external encoder stays in its own file
             files.append((self.run_dir / runs.ENCODER, encoder_payload(agent.encoder, meta, agent.checkpoint_extras())))
@@ -265,9 +272,7 @@ class Trainer:
             "env_rng": {"train": self.env.random_state(), "eval": self.eval_env.random_state()},
             **self._episode_state(),
         })))
-        save_files(files)
-        self.replay_store.prune(replay)
-        self.snapshot_s = time.perf_counter() - t0
+        return files
 
     def _episode_state(self) -> dict[str, Any]:
         """The snapshot's part for the episode in progress (none before the first one began)."""

@@ -38,12 +38,10 @@ import numpy as np
 import torch
 
 from cody_tools import runs
-from cody_tools.checkpoints import (encoder_payload, load_snapshot, policy_payload, save_files, snapshot_payload,
-                                    stores_weights)
+from cody_tools.checkpoints import load_snapshot, save_files
 from cody_tools.config import make_config, resolve_task_settings
 from cody_tools.replay import ReplayBuffer
 from cody_tools.replay_files import EpisodeStore
-from cody_tools.seeding import rng_state
 from cody_tools.train import Trainer
 
 TASKS = {"cartpole-balance": 100_000, "walker-walk": 100_000}  # env steps
@@ -66,20 +64,7 @@ def written_bytes(run: Path) -> int:
 
 def old_save_checkpoints(t: Trainer) -> None:
     """``Trainer.save_checkpoints`` as it was before episode files: the whole replay in snapshot.pt."""
-    agent, meta = t.agent, t._meta()
-    files = []
-    if stores_weights(agent.encoder):
-        files.append((t.run_dir / runs.ENCODER, encoder_payload(agent.encoder, meta, agent.checkpoint_extras())))
-    files.append((t.run_dir / runs.POLICY, policy_payload(agent.encoder, agent.actor, meta)))
-    files.append((t.run_dir / runs.SNAPSHOT, snapshot_payload({
-        "config": t.cfg.to_dict(), "env_step": t.env_step, "episode": t.episode,
-        "next_eval": t.next_eval, "wall_time": t.wall_time(), "last_eval": t.last_eval,
-        "last_eval_step": t.last_eval_step,
-        "agent": agent.state_dict(), "replay": t.replay.state_dict(), "rng": rng_state(),
-        "action_rng": t.action_rng.bit_generator.state,
-        "env_rng": {"train": t.env.random_state(), "eval": t.eval_env.random_state()},
-    })))
-    save_files(files)
+    save_files(t.checkpoint_files(t.replay.state_dict()))
 
 
 def record(t: Trainer, episodes: int) -> list[list[tuple]]:
