@@ -123,7 +123,8 @@ class StopRequest:
             self.reason = f"stop file {self.stop_file}"
         if self.reason is None and self.deadline is not None:
             if time.time() + upcoming_s + self.reserve() >= self.deadline:
-                self.reason = f"time limit {format_duration(self.time_limit or self.deadline - self.start)}"
+                self.reason = (f"time limit {format_duration(self.time_limit)}" if self.time_limit is not None else
+                               "deadline " + time.strftime("%H:%M:%S UTC", time.gmtime(self.deadline)))
         return self.reason is not None
 
     def note_step(self, seconds: float) -> None:
