@@ -527,3 +527,18 @@ def test_curves_draw_seeds_below_five_and_bands_from_five(tmp_path):
     assert "thin lines: seeds" in ax.get_title() and "band: 95% t interval over n seeds" in ax.get_title()
     assert ax.get_ylim()[1] < 100  # fits the data
     assert curves_figure(find_runs(root), "cartpole-swingup", paper_range=True).axes[0].get_ylim() == (0, 1000)
+
+
+def test_probability_of_improvement_interval_ignores_and_keeps_the_global_rng():
+    """rliable's two-arm bootstrap draws from numpy's global RNG: the interval must not depend on
+    what ran before (a flaky shipped table did), and the caller's global state must be kept."""
+    from cody_tools.analysis.rl_stats import probability_of_improvement
+
+    a, b = [794.0, 718.0, 854.0], [732.0, 628.0, 815.0]
+    seen = set()
+    for seed in (0, 1, 2, 3):
+        np.random.seed(seed)
+        est = probability_of_improvement(a, b)
+        seen.add((est.low, est.high))
+        assert np.random.rand() == np.random.RandomState(seed).rand()  # the caller's stream goes on untouched
+    assert len(seen) == 1

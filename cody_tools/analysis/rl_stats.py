@@ -31,11 +31,19 @@ def _bootstrap(scores, func) -> tuple[float, float]:
     (one array, or a tuple of arrays resampled independently)."""
     from rliable import library
 
-    with warnings.catch_warnings():  # arch warns that random_state is deprecated: the seed still holds
-        warnings.simplefilter("ignore", FutureWarning)
-        _, intervals = library.get_interval_estimates(
-            {"x": scores}, func, reps=REPS, confidence_interval_size=CONFIDENCE,
-            random_state=np.random.RandomState(SEED))
+    # rliable's independent bootstrap (two arms: P(A > B)) draws its indices from numpy's global
+    # RNG whatever random_state says, so the interval depended on what ran before in the process:
+    # seed the global RNG for the call, and put back what it was
+    saved = np.random.get_state()
+    np.random.seed(SEED)
+    try:
+        with warnings.catch_warnings():  # arch warns that random_state is deprecated: the seed still holds
+            warnings.simplefilter("ignore", FutureWarning)
+            _, intervals = library.get_interval_estimates(
+                {"x": scores}, func, reps=REPS, confidence_interval_size=CONFIDENCE,
+                random_state=np.random.RandomState(SEED))
+    finally:
+        np.random.set_state(saved)
     low, high = np.asarray(intervals["x"], dtype=np.float64).reshape(2)
     return float(low), float(high)
 
