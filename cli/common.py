@@ -82,10 +82,10 @@ def handle_errors(func: Callable) -> Callable:
         except (NonFiniteLossError, WriteFailedError) as exc:
             fail(str(exc), 1)
         except KeyboardInterrupt:
-            from cody_tools.stopping import continue_command
+            from cody_tools.stopping import EX_ABORTED, continue_command
 
             fail(f"aborted at once (a second Ctrl-C): the previous snapshot is kept; continue with: "
-                 f"{continue_command(COMMAND_ARGS)}", 130)
+                 f"{continue_command(COMMAND_ARGS)}", EX_ABORTED)
 
     return wrapper
 

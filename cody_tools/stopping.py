@@ -54,10 +54,7 @@ def parse_duration(text: str, name: str = "--time-limit") -> float:
     """
     t = str(text).strip().lower()
     match = _DURATION.fullmatch(t)
-    try:
-        seconds = float(t) if re.fullmatch(r"\d+(?:\.\d+)?", t) else None
-    except ValueError:
-        seconds = None
+    seconds = float(t) if re.fullmatch(r"\d+(?:\.\d+)?", t) else None
     if seconds is None and match and any(match.groups()):
         seconds = sum(float(v) * _UNITS[u] for v, u in zip(match.groups(), "hms") if v)
     if seconds is None or seconds <= 0:
@@ -72,10 +69,6 @@ def format_duration(seconds: float) -> str:
     h, rest = divmod(s, 3600)
     m, sec = divmod(rest, 60)
     return "".join(f"{v}{u}" for v, u in ((h, "h"), (m, "m"), (sec, "s")) if v) or "1s"
-
-
-class Stopped(Exception):
-    """Raised out of a command's loop of runs when one of them stopped gracefully."""
 
 
 class StopRequest:
@@ -109,10 +102,6 @@ class StopRequest:
         self.say: Callable[[str], None] = lambda msg: print(msg, file=sys.stderr, flush=True)
 
     # --- what the loop asks -----------------------------------------------------------------
-    def remaining(self) -> float | None:
-        """Seconds left before the deadline (None without one)."""
-        return None if self.deadline is None else self.deadline - time.time()
-
     def reserve(self) -> float:
         """Seconds kept free before the deadline: the next agent step and the last snapshot."""
         return self._step_s + SNAPSHOT_MARGIN * self.snapshot_s

@@ -355,9 +355,10 @@ class Trainer:
             self.next_eval += self.cfg.eval_every
         self.save_checkpoints()
 
-    def _end_episode(self, ep_return: float, acc: MetricAccumulator, ep_t0: float, ep_steps: int) -> None:
-        metrics = acc.summary()
-        rate = ep_steps / max(time.perf_counter() - ep_t0, 1e-9)
+    def _end_episode(self) -> None:
+        """Log the episode in progress, which just ended (train.csv, TensorBoard)."""
+        ep_return, metrics = self.ep.ret, self.metrics.summary()
+        rate = (self.env_step - self.ep.start_step) / max(time.perf_counter() - self.ep.t0, 1e-9)
         row = {"step": self.env_step, "episode": self.episode, "episode_return": ep_return,
                "wall_time": round(self.wall_time(), 3), "steps_per_s": round(rate, 2), **metrics}
         self.train_log.write(row)
@@ -422,7 +423,7 @@ class Trainer:
         if self.env_step >= self.cfg.init_steps:
             self.metrics.add(self.agent.update(self.replay.sample(self.cfg.batch_size)), self.env_step)
         if self.step.last:
-            self._end_episode(self.ep.ret, self.metrics, self.ep.t0, self.env_step - self.ep.start_step)
+            self._end_episode()
             self._begin_episode()
 
     def _eval_unless_stopping(self, stop: StopRequest) -> bool:
