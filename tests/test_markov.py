@@ -160,6 +160,60 @@ def test_the_interval_of_a_mean_is_the_t_interval_of_the_episode_values():
     assert small.low is None and small.high is None and small.value == pytest.approx(x[:MIN_INTERVAL_EPISODES - 1].mean())
 
 
+def test_the_trimmed_interval_of_a_mean_is_the_tukey_mclaughlin_interval_of_the_episode_values():
+    from scipy.stats import trim_mean
+    from scipy.stats.mstats import winsorize
+
+    x = np.random.default_rng(8).lognormal(size=40)
+    x[3] = 40.0                                                   # one episode far off
+    parts = [partition_episodes(np.arange(40), seed) for seed in (0, 1)]
+    iv = combined(parts[:1], [_fold_means(x, parts[0])], trim=0.1)
+    # plainly: k = 4 of 40 dropped at each end, the sd of the values winsorized there over 0.8 sqrt(n)
+    se = np.asarray(winsorize(x, limits=(0.1, 0.1))).std(ddof=1) / (0.8 * np.sqrt(40))
+    half = t_quantile(40 - 8 - 1) * se
+    assert iv.value == pytest.approx(trim_mean(x, 0.1)) and iv.mean == pytest.approx(x.mean())
+    assert (iv.low, iv.high) == (pytest.approx(iv.value - half), pytest.approx(iv.value + half))
+    assert iv.trim == 0.1 and iv.as_dict()["trim"] == 0.1
+    np.testing.assert_allclose(iv.episode_values, x, atol=1e-6)
+    two = combined(parts, [_fold_means(x, p) for p in parts], trim=0.1)   # same values, another partition
+    assert two.value == pytest.approx(iv.value) and two.low == pytest.approx(iv.low)
+    plain = combined(parts[:1], [_fold_means(x, parts[0])])
+    assert plain.trim == 0.0 and plain.mean is None and plain.value == pytest.approx(x.mean())
+
+
+def test_the_population_trimmed_mean_counts_a_straddling_value_in_part():
+    from cody_tools.analysis.resample import population_trimmed_mean
+
+    x = np.arange(1.0, 11.0)[::-1]                    # 10 values: 10% is one value at each end
+    assert population_trimmed_mean(x, 0.1) == pytest.approx(np.arange(2.0, 10.0).mean())
+    # 5% is half of the lowest and half of the highest value
+    w = np.r_[0.5, np.ones(8), 0.5]
+    assert population_trimmed_mean(x, 0.05) == pytest.approx(float(w @ np.arange(1.0, 11.0) / w.sum()))
+    assert population_trimmed_mean(x, 0.0) == pytest.approx(x.mean())
+
+
+def test_measure_trims_the_means_over_episodes_only():
+    rng = np.random.default_rng(3)
+    eps = np.repeat(np.arange(24), 30)
+    data = MarkovData(actions=rng.normal(size=(len(eps), 1)), episodes=eps, state=rng.normal(size=(len(eps), 2)),
+                      position_dims=1)
+    z = {"a": rng.normal(size=(len(eps), 3)), "b": rng.normal(size=(len(eps), 3))}
+    trimmed = measure(z, data, histories=(1,), trim=0.1)
+    plain = measure(z, data, histories=(1,), trim=0.0)
+    for key, iv in trimmed.rows["a"].items():
+        assert iv.trim == (0.1 if key in ("next_state_error", "explained", "history_gain_h1") else 0.0), key
+        if iv.trim:   # the trimmed mean of the very values the plain mean averages
+            from scipy.stats import trim_mean
+
+            vals = np.asarray(plain.rows["a"][key].episode_values)
+            assert iv.value == pytest.approx(trim_mean(vals, 0.1), abs=1e-6)
+            assert iv.mean == pytest.approx(plain.rows["a"][key].value)
+        else:
+            assert iv.value == pytest.approx(plain.rows["a"][key].value)
+    with pytest.raises(UsageError, match="--trim 0.3"):
+        measure(z, data, histories=(1,), trim=0.3)
+
+
 def test_the_interval_of_a_ratio_is_the_plain_jackknife():
     # a non-linear figure (a ratio of sums): leave-one-episode-out values by a plain loop
     rng = np.random.default_rng(9)
@@ -263,7 +317,8 @@ def test_a_constant_latent_is_reported_as_holding_nothing_not_as_markov(point_ma
     # the same next-state error as no latent at all, and a gain that is the actions' own
     assert r["next_state_error"].value == pytest.approx(point_mass_measures.rows[ACTIONS_ONLY]["next_state_error"].value)
     full = point_mass_measures.rows["full"]["explained"]   # wide: episodes wander to very different distances
-    assert full.value > 1.0 and full.low > 0.25
+    assert full.value > 0.5 and full.low > 0.25
+    assert full.mean > full.value   # the few episodes that wander furthest pull the plain mean up (1.14 vs 0.93)
     lines = _holds_nothing(point_mass_measures, ["full", "constant"])
     assert len(lines) == 1 and lines[0].startswith("constant: ") and "holds (almost) nothing" in lines[0]
 
@@ -330,15 +385,23 @@ def test_paired_differences_use_the_same_resamples():
 
 def test_splits_average_over_seeded_partitions():
     z = np.c_[PM_STATES[:, :1], _noise(1, 3)]
-    one = [measure({"z": z}, PM_DATA, histories=(2,), seed=s, references=False).rows["z"]["history_gain_h2"]
+    one = [measure({"z": z}, PM_DATA, histories=(2,), seed=s, references=False, trim=0).rows["z"]["history_gain_h2"]
            for s in (5, 6, 7)]
-    three = measure({"z": z}, PM_DATA, histories=(2,), seed=5, splits=3, references=False).rows["z"]["history_gain_h2"]
+    three = measure({"z": z}, PM_DATA, histories=(2,), seed=5, splits=3, references=False,
+                    trim=0).rows["z"]["history_gain_h2"]
     assert three.splits == 3 and three.value == pytest.approx(np.mean([i.value for i in one]))
     assert three.split_sd == pytest.approx(np.std([i.value for i in one], ddof=1))
     # the jackknife of the mean over partitions: its standard error is at most the mean of theirs
     # (the norm of a mean of leave-one-out deviations is at most the mean of their norms)
     assert 0 < three.se <= np.mean([i.se for i in one]) + 1e-12 and three.episodes == 30
     np.testing.assert_allclose(three.episode_values, np.mean([i.episode_values for i in one], axis=0), atol=1e-5)
+    # trimmed: the trimmed mean of those averaged episode values; the sd: of each partition's trimmed mean
+    from scipy.stats import trim_mean
+
+    cut = measure({"z": z}, PM_DATA, histories=(2,), seed=5, splits=3, references=False,
+                  trim=0.1).rows["z"]["history_gain_h2"]
+    assert cut.value == pytest.approx(trim_mean(np.mean([i.episode_values for i in one], axis=0), 0.1), abs=1e-5)
+    assert cut.split_sd == pytest.approx(np.std([trim_mean(i.episode_values, 0.1) for i in one], ddof=1), abs=1e-5)
 
 
 def test_bad_histories_and_splits_are_refused():

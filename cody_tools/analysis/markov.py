@@ -27,8 +27,8 @@ import numpy as np
 from ..errors import UsageError
 from .markov_config import HISTORIES  # the default history lengths: an option of `cody markov`
 from .regress import MODELS, check_model, fit_predict_cv
-from .resample import (FOLDS, MIN_INTERVAL_EPISODES, Interval, Residuals, Statistic, combined, difference,
-                       partition_episodes)
+from .resample import (FOLDS, MAX_TRIM, MIN_INTERVAL_EPISODES, TRIM, Interval, Residuals, Statistic, combined,
+                       difference, is_mean_figure, partition_episodes)
 
 ORACLE, ACTIONS_ONLY = "true state s_t (oracle)", "actions only (no latent)"
 MAX_LATENT_DIMS = 256   # wider latents: their leading principal components (docs/performance.md has the costs)
@@ -287,7 +287,8 @@ class Measures:
 def measure(latents: dict[str, np.ndarray], data: MarkovData, *, own: dict[str, np.ndarray] | None = None,
             histories: tuple[int, ...] | list[int] = HISTORIES, model: str = "ridge", seed: int = 0,
             splits: int = 1, references: bool = True, all_pairs: bool = False,
-            max_dims: int | None = MAX_LATENT_DIMS, progress: Callable[[int, int], None] | None = None) -> Measures:
+            max_dims: int | None = MAX_LATENT_DIMS, trim: float = TRIM,
+            progress: Callable[[int, int], None] | None = None) -> Measures:
     """Measure every latent on the same rows, folds and episodes.
 
     Args:
@@ -305,13 +306,18 @@ def measure(latents: dict[str, np.ndarray], data: MarkovData, *, own: dict[str, 
         max_dims: a latent wider than this is replaced, for every regressor and probe, by its
             ``max_dims`` leading principal components fitted on each fold's training episodes
             (the own-model error stays on the whole latent); None measures every latent whole.
+        trim: the share of episodes the figures that are means over episodes (next-state error,
+            explained, history gains) drop at each end: their trimmed mean and its interval
+            (resample.trimmed_t); 0 gives the plain mean and its t interval.
         progress: called as ``progress(done, total)`` after each latent's fits on each fold
             (``total`` = splits x folds x latents, the references included).
 
     Raises:
-        UsageError: a bad model, history, split count or max_dims, or fewer than 3 episodes.
+        UsageError: a bad model, history, split count, max_dims or trim, or fewer than 3 episodes.
     """
     check_model(model)
+    if not 0 <= trim <= MAX_TRIM:
+        raise UsageError(f"--trim {trim}: give a share of episodes from 0 to {MAX_TRIM}")
     check_max_dims(max_dims)
     if splits < 1:
         raise UsageError(f"--splits {splits}: need at least 1 episode partition")
@@ -349,13 +355,20 @@ def measure(latents: dict[str, np.ndarray], data: MarkovData, *, own: dict[str, 
                     stats["explained"] = difference([base["next_state_error"]], [stats["next_state_error"]])[0]
     out = Measures(heldout_episodes=len(np.unique(ep)), histories=hs, splits=splits, reduced=reduced)
     for name, stats in per_fold.items():
-        out.rows[name] = {k: combined(partitions, _figure(stats, k)) for k in stats[0][0]}
+        out.rows[name] = {k: combined(partitions, _figure(stats, k), _trim(k, trim)) for k in stats[0][0]}
     for a, b in _pairs(encoders, all_pairs):
         shared = [k for k in per_fold[a][0][0] if k in per_fold[b][0][0]]
         out.paired[(a, b)] = {k: combined(partitions, [difference(fa, fb) for fa, fb in
-                                                       zip(_figure(per_fold[a], k), _figure(per_fold[b], k))])
+                                                       zip(_figure(per_fold[a], k), _figure(per_fold[b], k))],
+                                            _trim(k, trim))
                               for k in shared}
     return out
+
+
+def _trim(key: str, trim: float) -> float:
+    """The trim of a figure: ``trim`` for a mean over episodes, 0 for the others (ratios, log
+    determinants, R^2: not means of per-episode values)."""
+    return trim if is_mean_figure(key) else 0.0
 
 
 def _figure(stats: list[list[dict[str, Statistic]]], key: str) -> list[list[Statistic]]:

@@ -12,6 +12,8 @@ from .rollout_options import check_policy, default_workers
 
 HISTORIES = (1, 2, 4)   # past steps of the history regressors by default (markov.measure's too)
 PAIRS = ("first", "all")
+TRIM = 0.05       # share of episodes a mean figure drops at each end by default (docs/metrics.md, "Intervals")
+MAX_TRIM = 0.25
 
 
 def _models() -> tuple[str, ...]:
@@ -38,9 +40,9 @@ class MarkovConfig:
                                     path="in")
     episodes: int = option(50, "Episodes to roll out; each is held out once (3 folds, each measured with "
                            "regressors fitted on the other two). 50 give 95% intervals that cover at least 93% "
-                           "of the time on the values measured in docs/metrics.md (paired differences from 20); "
-                           "below 20 there are none. A cartpole episode takes about 5 s on 2 CPU cores, a "
-                           "walker one about 20 s.", low=3, high=10_000)
+                           "of the time on the values measured in docs/metrics.md; below 20 there are none. A "
+                           "cartpole episode takes about 5 s on 2 CPU cores, a walker one about 20 s.",
+                           low=3, high=10_000)
     history: list[int] = option(list(HISTORIES), "Past steps the history regressors see, comma-separated; "
                                 "each gives a history gain, the self-prediction columns use the longest.",
                                 parse=parse_histories, low=1)
@@ -50,6 +52,11 @@ class MarkovConfig:
                         "encoders its history gain is mostly its own misfit of the dynamics, about 0.07 on "
                         "cartpole's true state, so it cannot see a missing velocity). Probes are ridge.",
                         choices=_models)
+    trim: float = option(TRIM, "Share of episodes that the figures which are means over episodes (next-state "
+                         "error, explained, history gains) drop at each end: their trimmed mean and its "
+                         "Tukey-McLaughlin interval, which covers where the plain mean's cannot (a few episodes "
+                         "far off; docs/metrics.md, Intervals). 0: the plain mean and its t interval.",
+                         low=0, high=MAX_TRIM)
     splits: int = option(1, "Partitions of the episodes into 3 folds to repeat the measurement on (seeds "
                          "seed..seed+N-1; each costs one fit per fold): the figures are their mean, the sd their "
                          "spread; the interval is over episodes.", low=1, high=100)

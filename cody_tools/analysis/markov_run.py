@@ -111,16 +111,15 @@ def _interval_warning(episodes: int) -> str | None:
             f"the values measured in docs/metrics.md; ask for --episodes {MIN_INTERVAL_EPISODES} or more")
 
 
-MLP_PAIRED_FROM = 100   # episodes from which the MLP's paired intervals covered 93% (docs/metrics.md)
-
-
-def _mlp_coverage_note(model: str, episodes: int) -> str | None:
-    if model != "mlp" or not MIN_INTERVAL_EPISODES <= episodes < MLP_PAIRED_FROM:
-        return None
-    return (f"mlp, {episodes} episodes: on the shipped cartpole comparisons the t intervals of its most skewed "
-            "figures covered 0.90-0.92 of the time at 50 episodes of random actions, not 0.95 (a few episodes far "
-            f"off), and 0.82 on an agent's own narrow rollouts; on random actions paired differences reached 0.93 "
-            f"from {MLP_PAIRED_FROM} episodes (docs/metrics.md, Intervals): read a 'separate' near its edge with care")
+def interval_note(trim: float, episodes: int) -> str:
+    """One line on what the figures and their intervals are, for the tables' reader."""
+    if trim > 0:
+        k = int(np.floor(trim * episodes))
+        mean = (f"next-state error, explained and history gains are {100 * trim:g}%-trimmed means over episodes "
+                f"({k} of {episodes} dropped at each end), with Tukey-McLaughlin intervals; the other figures are ")
+    else:
+        mean = "every figure is "
+    return (f"intervals: 95%; {mean}t x the jackknife standard error over episodes (docs/metrics.md, Intervals)")
 
 
 def _measure_task(group: list[tuple[Path, EncoderSource]], cfg: MarkovConfig, result: MarkovResult) -> None:
@@ -131,8 +130,8 @@ def _measure_task(group: list[tuple[Path, EncoderSource]], cfg: MarkovConfig, re
     ro, task = shared.rollouts, group[0][1].task
     result.warnings += [shared.warning] if shared.warning else []
     heldout = len(np.unique(ro.episodes))   # cross-fitted: every episode is held out once
-    for note in (_interval_warning(heldout), _mlp_coverage_note(cfg.model, heldout)):
-        result.warnings += [note] if note and note not in result.warnings else []
+    note = _interval_warning(heldout)
+    result.warnings += [note] if note and note not in result.warnings else []
     names = {p: _unique_name(p, enc, group) for p, enc in group}
     latents, own = {}, {}
     for p, enc in group:
@@ -142,10 +141,10 @@ def _measure_task(group: list[tuple[Path, EncoderSource]], cfg: MarkovConfig, re
     with StepProgress(total, description=f"{cfg.model} fits (latent x fold)", enabled=cfg.show_progress,
                       training=False) as bar:
         m = measure(latents, markov_data(ro, task), own=own, histories=cfg.history, model=cfg.model,
-                    seed=cfg.seed, splits=cfg.splits, all_pairs=cfg.pairs == "all",
+                    seed=cfg.seed, splits=cfg.splits, all_pairs=cfg.pairs == "all", trim=cfg.trim,
                     progress=lambda done, _: bar.update(done))
     common = dict(task=task, policy=describe_policy(shared.policy), episodes=cfg.episodes, heldout_episodes=heldout,
-                  model=cfg.model, histories=list(m.histories), splits=cfg.splits)
+                  model=cfg.model, histories=list(m.histories), splits=cfg.splits, trim=cfg.trim)
     for p, enc in group:
         meta = enc.meta
         result.rows.append({"name": names[p], "checkpoint": str(p), "digest": enc.digest, "method": meta["method"],
@@ -327,8 +326,9 @@ def markov_png(rows: list[dict[str, Any]], path: Path) -> Path:
     handles, names = fig.axes[0].get_legend_handles_labels()
     fig.legend(handles, names, loc="lower center", ncol=min(6, len(names)), fontsize=8)
     heldout = sorted({r.get("heldout_episodes", 0) for r in rows})
-    bars = ("95% t intervals over episodes" if heldout[0] >= MIN_INTERVAL_EPISODES
-            else f"no intervals below {MIN_INTERVAL_EPISODES} episodes")
+    trim = rows[0].get("trim", 0.0)
+    bars = ("95% intervals over episodes" if heldout[0] >= MIN_INTERVAL_EPISODES
+            else f"no intervals below {MIN_INTERVAL_EPISODES} episodes") + (f"; means {100 * trim:g}%-trimmed" if trim else "")
     splits = rows[0].get("splits", 1)
     fig.suptitle(f"Markov measures on {'/'.join(map(str, heldout))} episodes, each held out once, {splits} "
                  f"partition{'s' if splits != 1 else ''} into 3 folds ({rows[0]['model']} regressors, {bars})",

@@ -11,6 +11,12 @@ a partition is the episode-weighted mean of its folds' figures; with several par
 the figure is the mean over partitions, and its interval is a jackknife over episodes of that mean
 (docs/metrics.md, "Intervals"): an interval for the figure these regressors give on the
 distribution the episodes were drawn from, the fits held fixed.
+
+A figure that is a mean over episodes (``MEAN_FIGURES``) can instead be their trimmed mean
+(``trim``: the share of episodes dropped at each end) with the Tukey-McLaughlin interval: the
+MLP's per-episode values have a few episodes far off, and no interval for their plain mean covers
+at 50 episodes (a sample without the far-off episode looks like any other), while the trimmed
+mean's interval does (scripts/interval_coverage.py).
 """
 
 from __future__ import annotations
@@ -19,6 +25,8 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
+
+from .markov_config import MAX_TRIM, TRIM  # noqa: F401 (the default trim of a mean figure; re-exported)
 
 FOLDS = 3                   # cross-fitting folds: each fold's regressors see the other two thirds of the episodes
 MIN_INTERVAL_EPISODES = 20  # fewer episodes: no interval (docs/metrics.md: the coverage measured below that)
@@ -39,6 +47,9 @@ class Interval:
     (``splits``), ``value`` is the mean over them and ``split_sd`` their standard deviation (what
     re-fitting on another partition moves; not part of the interval). ``episode_values`` are the
     jackknife pseudo-values, one per episode (an episode's own value for a mean), in episode order.
+    With ``trim`` > 0 (mean figures only), ``value`` is the trimmed mean of those values, the
+    interval the Tukey-McLaughlin one (the winsorized standard error, n - 2k - 1 degrees of
+    freedom for k episodes dropped at each end), and ``mean`` their plain mean.
     """
 
     value: float
@@ -49,11 +60,13 @@ class Interval:
     split_sd: float | None = None
     se: float | None = None
     episode_values: list[float] | None = None
+    trim: float = 0.0
+    mean: float | None = None
 
     def as_dict(self) -> dict[str, Any]:
         return {"value": self.value, "low": self.low, "high": self.high, "se": self.se,
                 "episodes": self.episodes, "splits": self.splits, "split_sd": self.split_sd,
-                "episode_values": self.episode_values}
+                "trim": self.trim, "mean": self.mean, "episode_values": self.episode_values}
 
     @property
     def separated(self) -> bool | None:
@@ -191,22 +204,44 @@ def _partition_values(folds: list[np.ndarray], stats: list[Statistic], order: np
     return total / n, loo
 
 
-def combined(partitions: list[list[np.ndarray]], stats: list[list[Statistic]]) -> Interval:
+def combined(partitions: list[list[np.ndarray]], stats: list[list[Statistic]], trim: float = 0.0) -> Interval:
     """A figure over partitions: ``stats[p][k]`` computes it on fold k of partition p (weights
     over that fold's held-out episodes). The value is the mean over partitions; the interval the
     value +- t x the jackknife standard error of that mean, leaving out one episode at a time
-    (from every partition at once: each holds every episode once)."""
+    (from every partition at once: each holds every episode once). With ``trim`` > 0 (for a
+    figure that is a mean over episodes), the value and interval are those of the trimmed mean
+    of the episodes' values (``trimmed_t``)."""
     order = np.sort(np.concatenate(partitions[0]))
     full, loo = zip(*(_partition_values(f, s, order) for f, s in zip(partitions, stats)))
     value, drop = float(np.mean(full)), np.mean(np.stack(loo), axis=0)
     n = len(order)
-    sd = float(np.std(full, ddof=1)) if len(full) > 1 else None
     se = float(np.sqrt((n - 1) / n * ((drop - drop.mean()) ** 2).sum())) if n > 1 else None
-    pseudo = [round(float(v), 6) for v in n * value - (n - 1) * drop]
+    pseudo = n * value - (n - 1) * drop
+    rounded = [round(float(v), 6) for v in pseudo]
+    if trim > 0:   # each partition's own trimmed figure gives the spread over partitions
+        full = [trimmed_t(n * f - (n - 1) * d, trim)[0] for f, d in zip(full, loo)]
+        mean, (value, se, df) = value, trimmed_t(pseudo, trim)
+    else:
+        mean, df = None, n - 1
+    sd = float(np.std(full, ddof=1)) if len(full) > 1 else None
     if n < MIN_INTERVAL_EPISODES or se is None:
-        return Interval(value, None, None, n, len(full), sd, se, pseudo)
-    half = t_quantile(n - 1) * se
-    return Interval(value, value - half, value + half, n, len(full), sd, se, pseudo)
+        return Interval(value, None, None, n, len(full), sd, se, rounded, trim, mean)
+    half = t_quantile(df) * se
+    return Interval(value, value - half, value + half, n, len(full), sd, se, rounded, trim, mean)
+
+
+def trimmed_t(values: np.ndarray, trim: float) -> tuple[float, float | None, int]:
+    """The trimmed mean of ``values`` (k = floor(trim x n) dropped at each end), its
+    Tukey-McLaughlin standard error (the sd of the values winsorized at those k, over
+    (1 - 2 trim) sqrt(n)) and its degrees of freedom n - 2k - 1; se None below 2 values kept."""
+    x = np.sort(np.asarray(values, dtype=np.float64))
+    n = len(x)
+    k = int(np.floor(trim * n))
+    if n - 2 * k < 2:
+        return float(np.median(x)), None, 0
+    wins = np.clip(x, x[k], x[n - k - 1])
+    se = float(wins.std(ddof=1) / ((1 - 2 * trim) * np.sqrt(n)))
+    return float(x[k:n - k].mean()), se, n - 2 * k - 1
 
 
 def difference(a: list[Statistic], b: list[Statistic]) -> list[Statistic]:
@@ -224,12 +259,29 @@ def is_mean_figure(key: str) -> bool:
     return key in MEAN_FIGURES[:2] or key.startswith(MEAN_FIGURES[2])
 
 
+def population_trimmed_mean(values: np.ndarray, trim: float) -> float:
+    """The trimmed mean of the distribution that puts equal mass on each of ``values``: the mean
+    of its middle 1 - 2 ``trim`` of mass (a value straddling a cut counts in part)."""
+    x = np.sort(np.asarray(values, dtype=np.float64))
+    upper = np.arange(1, len(x) + 1) / len(x)
+    kept = np.clip(np.minimum(upper, 1 - trim) - np.maximum(upper - 1 / len(x), trim), 0, None)
+    return float(kept @ x / kept.sum())
+
+
 def t_coverage(values: np.ndarray, n: int, trials: int = 4000, seed: int = 0,
-               confidence: float = CONFIDENCE) -> float:
+               confidence: float = CONFIDENCE, trim: float = 0.0) -> float:
     """How often the t interval of the mean of ``n`` values drawn (with replacement) from
     ``values`` contains the mean of ``values``: the interval's real coverage if the episodes
-    came from the distribution those values make up."""
+    came from the distribution those values make up. With ``trim`` > 0, the same for the
+    trimmed mean's interval (``trimmed_t``) and the distribution's trimmed mean."""
     x = np.asarray(values, dtype=np.float64)
     draws = x[np.random.default_rng(seed).integers(0, len(x), (trials, n))]
-    mean, half = draws.mean(axis=1), t_quantile(n - 1, confidence) * draws.std(axis=1, ddof=1) / np.sqrt(n)
-    return float(np.mean(np.abs(mean - x.mean()) <= half))
+    if trim <= 0:
+        mean, half = draws.mean(axis=1), t_quantile(n - 1, confidence) * draws.std(axis=1, ddof=1) / np.sqrt(n)
+        return float(np.mean(np.abs(mean - x.mean()) <= half))
+    draws.sort(axis=1)
+    k = int(np.floor(trim * n))
+    wins = np.clip(draws, draws[:, [k]], draws[:, [n - k - 1]])
+    half = t_quantile(n - 2 * k - 1, confidence) * wins.std(axis=1, ddof=1) / ((1 - 2 * trim) * np.sqrt(n))
+    est = draws[:, k:n - k].mean(axis=1)
+    return float(np.mean(np.abs(est - population_trimmed_mean(x, trim)) <= half + _EPS))

@@ -116,10 +116,11 @@ def validation_cases(state: np.ndarray, position_dims: int, latent: np.ndarray, 
 
 
 def history_gains(cases: dict[str, np.ndarray], data: MarkovData, *, history: int = 4, model: str = "ridge",
-                  seed: int = 0) -> dict[str, float]:
+                  seed: int = 0, trim: float = 0.0) -> dict[str, float]:
     """name -> state-anchored history gain at ``history`` of every case, on one episode split
-    (``seed``), through ``measure``'s public figures."""
-    m = measure(cases, data, histories=(history,), model=model, seed=seed, splits=1, references=False)
+    (``seed``), through ``measure``'s public figures: the plain mean over episodes by default
+    (what docs/results/markov-cartpole/validation/gains.json holds), the trimmed mean with ``trim``."""
+    m = measure(cases, data, histories=(history,), model=model, seed=seed, splits=1, references=False, trim=trim)
     return {name: m.rows[name][f"history_gain_h{history}"].value for name in cases}
 
 

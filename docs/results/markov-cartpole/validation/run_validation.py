@@ -41,6 +41,7 @@ def main() -> None:
     p.add_argument("--encoders", default="cody,pixel-sac,rad")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--rollout-seed", type=int, default=0, help="seed of the rollouts (0: those of `cody markov`)")
+    p.add_argument("--trim", type=float, default=0.0, help="gains as trimmed means (gains.json: 0, plain means)")
     p.add_argument("--out", default=str(HERE / "gains.json"))
     args = p.parse_args()
 
@@ -62,7 +63,8 @@ def main() -> None:
         for model in args.models.split(","):
             for split in range(args.splits):
                 t0 = time.perf_counter()
-                gains = history_gains(cases, data, history=args.history, model=model, seed=split)
+                gains = history_gains(cases, data, history=args.history, model=model, seed=split,
+                                      trim=args.trim)
                 wall = time.perf_counter() - t0
                 held = {c.describe(): ok for c, ok in check_claims(gains).items()}
                 doc["results"].append({"encoder": name, "model": model, "split": split, "wall_s": round(wall, 1),
