@@ -89,9 +89,15 @@ class StepProgress:
         else:
             print(text, file=self._stream, flush=True)
 
-    def update(self, step: int, eval_return: float | None = None) -> None:
+    def update(self, step: int, eval_return: float | None = None, total: int | None = None) -> None:
+        """Steps done so far, the latest evaluation return, and the job's total where the work
+        itself knows it better than the caller did."""
         if not self.enabled:
             return
+        if total is not None and total != self._total:
+            self._total = total
+            if self._bar is not None and self._task is not None:
+                self._bar.update(self._task, total=total)
         self._step = step
         if eval_return is not None:
             self._ret = eval_return

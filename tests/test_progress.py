@@ -33,6 +33,15 @@ def test_plain_lines_every_interval_without_evals():
     assert "steps/s" not in lines[0]
 
 
+def test_the_work_can_correct_the_total():
+    log = io.StringIO()
+    with StepProgress(10, description="fits", stream=log, log_every_s=0.0, training=False) as bar:
+        bar.update(1)
+        bar.update(2, total=4)     # the work knows its size better than the caller's guess
+        bar.update(4, total=4)
+    assert [ln.split(",")[0] for ln in log.getvalue().splitlines()] == ["fits: 1/10", "fits: 2/4", "fits: 4/4"]
+
+
 def test_disabled_or_failed_jobs_print_nothing_more():
     log = io.StringIO()
     with StepProgress(10, stream=log, enabled=False) as bar:

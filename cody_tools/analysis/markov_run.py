@@ -137,12 +137,13 @@ def _measure_task(group: list[tuple[Path, EncoderSource]], cfg: MarkovConfig, re
     for p, enc in group:
         latents[names[p]] = ro.latents if p == shared.source else encode_rollouts(ro, enc)
         own[names[p]] = _own_model_predictions(enc, latents[names[p]], ro.actions)
-    total = cfg.splits * FOLDS * (len(group) + len(REFERENCES))
-    with StepProgress(total, description=f"{cfg.model} fits (latent x fold)", enabled=cfg.show_progress,
+    # the bar's size until measure's first report says it (splits x folds x latents, references included)
+    guess = cfg.splits * FOLDS * (len(group) + len(REFERENCES))
+    with StepProgress(guess, description=f"{cfg.model} fits (latent x fold)", enabled=cfg.show_progress,
                       training=False) as bar:
         m = measure(latents, markov_data(ro, task), own=own, histories=cfg.history, model=cfg.model,
                     seed=cfg.seed, splits=cfg.splits, all_pairs=cfg.pairs == "all", trim=cfg.trim,
-                    progress=lambda done, _: bar.update(done))
+                    progress=lambda done, total: bar.update(done, total=total))
     common = dict(task=task, policy=describe_policy(shared.policy), episodes=cfg.episodes, heldout_episodes=heldout,
                   model=cfg.model, histories=list(m.histories), splits=cfg.splits, trim=cfg.trim)
     for p, enc in group:
