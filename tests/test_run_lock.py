@@ -111,8 +111,10 @@ def test_two_cody_train_processes_then_kill_9_and_resume(tmp_path):
             "--hidden-dim", "32", "--num-filters", "8", "--latent-dim", "16", "--video-every", "0",
             "--no-tensorboard", "--run-dir", str(run)]
     env = {**os.environ, "OMP_NUM_THREADS": "1", "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
-    first = subprocess.Popen(cody + tiny + ["--steps", "100000"], cwd=ROOT, env=env,
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    first_log = tmp_path / "first.log"   # what the first run said, if it ended before it was killed
+    with open(first_log, "w") as log:
+        first = subprocess.Popen(cody + tiny + ["--steps", "100000"], cwd=ROOT, env=env,
+                                 stdout=log, stderr=subprocess.STDOUT)
     try:
         deadline = time.time() + 240
         while not (run / runs.SNAPSHOT).exists():
@@ -127,13 +129,14 @@ def test_two_cody_train_processes_then_kill_9_and_resume(tmp_path):
         assert first.poll() is None and (run / runs.SNAPSHOT).exists()
     finally:
         kill9(first)
+    assert first.returncode == -signal.SIGKILL, f"the first run ended by itself: {first_log.read_text()[-2000:]}"
     from cody_tools.checkpoints import load_snapshot
 
     killed_at = int(load_snapshot(run / runs.SNAPSHOT)["env_step"])
     resumed = subprocess.run(cody + tiny + ["--steps", str(killed_at + 80), "--resume"], cwd=ROOT, env=env,
                              capture_output=True, text=True, timeout=240)
     assert resumed.returncode == 0, resumed.stderr
-    assert f"took over the lock left by pid {first.pid}" in resumed.stderr
+    assert f"took over the lock left by pid {first.pid}" in resumed.stderr, resumed.stderr[-2000:]
     evals = _rows(run / runs.EVAL_CSV)
     assert evals == sorted(set(evals)) and evals[-1] == killed_at + 80
     assert not (run / runs.WRITER_LOCK).exists()
