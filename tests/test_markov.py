@@ -179,6 +179,13 @@ def test_the_trimmed_interval_of_a_mean_is_the_tukey_mclaughlin_interval_of_the_
     assert two.value == pytest.approx(iv.value) and two.low == pytest.approx(iv.low)
     plain = combined(parts[:1], [_fold_means(x, parts[0])])
     assert plain.trim == 0.0 and plain.mean is None and plain.value == pytest.approx(x.mean())
+    # a stack of samples (what the coverage simulation forms) gives each sample's own interval
+    from cody_tools.analysis.resample import trimmed_t
+
+    stack = np.stack([x, x[::-1] * 2, np.sort(x)])
+    est, se, df = trimmed_t(stack, 0.1)
+    for row, e, s in zip(stack, est, se):
+        assert (e, s, df) == (pytest.approx(trimmed_t(row, 0.1)[0]), pytest.approx(trimmed_t(row, 0.1)[1]), 31)
 
 
 def test_the_population_trimmed_mean_counts_a_straddling_value_in_part():

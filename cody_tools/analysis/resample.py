@@ -219,8 +219,9 @@ def combined(partitions: list[list[np.ndarray]], stats: list[list[Statistic]], t
     pseudo = n * value - (n - 1) * drop
     rounded = [round(float(v), 6) for v in pseudo]
     if trim > 0:   # each partition's own trimmed figure gives the spread over partitions
-        full = [trimmed_t(n * f - (n - 1) * d, trim)[0] for f, d in zip(full, loo)]
+        full = [float(trimmed_t(n * f - (n - 1) * d, trim)[0]) for f, d in zip(full, loo)]
         mean, (value, se, df) = value, trimmed_t(pseudo, trim)
+        value, se = float(value), (None if se is None else float(se))
     else:
         mean, df = None, n - 1
     sd = float(np.std(full, ddof=1)) if len(full) > 1 else None
@@ -230,18 +231,19 @@ def combined(partitions: list[list[np.ndarray]], stats: list[list[Statistic]], t
     return Interval(value, value - half, value + half, n, len(full), sd, se, rounded, trim, mean)
 
 
-def trimmed_t(values: np.ndarray, trim: float) -> tuple[float, float | None, int]:
+def trimmed_t(values: np.ndarray, trim: float) -> tuple[Any, Any, int]:
     """The trimmed mean of ``values`` (k = floor(trim x n) dropped at each end), its
     Tukey-McLaughlin standard error (the sd of the values winsorized at those k, over
-    (1 - 2 trim) sqrt(n)) and its degrees of freedom n - 2k - 1; se None below 2 values kept."""
-    x = np.sort(np.asarray(values, dtype=np.float64))
-    n = len(x)
+    (1 - 2 trim) sqrt(n)) and its degrees of freedom n - 2k - 1; se None below 2 values kept.
+    Floats for a vector; arrays for a (B, n) stack (one sample per row)."""
+    x = np.sort(np.asarray(values, dtype=np.float64), axis=-1)
+    n = x.shape[-1]
     k = int(np.floor(trim * n))
     if n - 2 * k < 2:
-        return float(np.median(x)), None, 0
-    wins = np.clip(x, x[k], x[n - k - 1])
-    se = float(wins.std(ddof=1) / ((1 - 2 * trim) * np.sqrt(n)))
-    return float(x[k:n - k].mean()), se, n - 2 * k - 1
+        return np.median(x, axis=-1)[()], None, 0
+    wins = np.clip(x, x[..., k:k + 1], x[..., n - k - 1:n - k])
+    se = wins.std(axis=-1, ddof=1) / ((1 - 2 * trim) * np.sqrt(n))
+    return x[..., k:n - k].mean(axis=-1)[()], se[()], n - 2 * k - 1
 
 
 def difference(a: list[Statistic], b: list[Statistic]) -> list[Statistic]:
@@ -279,9 +281,6 @@ def t_coverage(values: np.ndarray, n: int, trials: int = 4000, seed: int = 0,
     if trim <= 0:
         mean, half = draws.mean(axis=1), t_quantile(n - 1, confidence) * draws.std(axis=1, ddof=1) / np.sqrt(n)
         return float(np.mean(np.abs(mean - x.mean()) <= half))
-    draws.sort(axis=1)
-    k = int(np.floor(trim * n))
-    wins = np.clip(draws, draws[:, [k]], draws[:, [n - k - 1]])
-    half = t_quantile(n - 2 * k - 1, confidence) * wins.std(axis=1, ddof=1) / ((1 - 2 * trim) * np.sqrt(n))
-    est = draws[:, k:n - k].mean(axis=1)
+    est, se, df = trimmed_t(draws, trim)
+    half = t_quantile(df, confidence) * se
     return float(np.mean(np.abs(est - population_trimmed_mean(x, trim)) <= half + _EPS))
