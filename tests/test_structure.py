@@ -12,7 +12,7 @@ LAYERS = (
     ("errors", "fileio", "version", "options", "seeding", "device", "progress", "palette", "metrics", "paper"),
     ("tasks", "method_table", "envs", "networks", "augment", "replay", "config", "methods", "losses",
      "codebase_options"),
-    ("checkpoints", "runs", "external", "codebases", "agent", "episodes", "media"),  # runs reads a checkpoint's format
+    ("checkpoints", "runs", "external", "codebases", "codebase_weights", "agent", "episodes", "media"),  # runs reads a checkpoint's format
     ("encoders",),
 )
 TOP = len(LAYERS)  # every other module: the commands' library code, analysis, viewer, gym
