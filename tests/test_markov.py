@@ -622,3 +622,11 @@ def test_hinge_angles_are_probed_as_cos_and_sin():
     # positions that do not match the domain's joints: refused, never probed on raw wrapping angles
     with pytest.raises(UsageError, match="state features are unknown"):
         probe_positions(np.zeros((5, 4)), "cartpole-swingup")
+
+
+def test_the_interval_note_says_what_is_trimmed():
+    from cody_tools.analysis.markov_run import interval_note
+
+    note = interval_note(0.05, 50)
+    assert "5%-trimmed means" in note and "2 of 50 dropped at each end" in note and "Tukey-McLaughlin" in note
+    assert "trimmed" not in interval_note(0.0, 50) and "every figure" in interval_note(0.0, 50)

@@ -116,10 +116,10 @@ def interval_note(trim: float, episodes: int) -> str:
     if trim > 0:
         k = int(np.floor(trim * episodes))
         mean = (f"next-state error, explained and history gains are {100 * trim:g}%-trimmed means over episodes "
-                f"({k} of {episodes} dropped at each end), with Tukey-McLaughlin intervals; the other figures are ")
+                f"({k} of {episodes} dropped at each end), with Tukey-McLaughlin intervals; the other figures: ")
     else:
-        mean = "every figure is "
-    return (f"intervals: 95%; {mean}t x the jackknife standard error over episodes (docs/metrics.md, Intervals)")
+        mean = "every figure: "
+    return f"intervals: 95%; {mean}+- t x the jackknife standard error over episodes (docs/metrics.md, Intervals)"
 
 
 def _measure_task(group: list[tuple[Path, EncoderSource]], cfg: MarkovConfig, result: MarkovResult) -> None:
