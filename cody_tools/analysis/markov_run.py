@@ -21,7 +21,7 @@ from .coloring import domain_joints
 from .markov import ACTIONS_ONLY, HISTORIES, MAX_LATENT_DIMS, ORACLE, MarkovData, Measures, measure
 from .markov_config import PAIRS, MarkovConfig, parse_histories  # noqa: F401 (the options; re-exported)
 from .plots import new_figure, save_figure
-from .resample import FOLDS, MIN_INTERVAL_EPISODES, Interval
+from .resample import FOLDS, MIN_INTERVAL_EPISODES, Interval, trimmed_count
 from .rollouts import Rollouts, collect_shared, describe_policy, encode_rollouts, require_pixels
 
 REFERENCES = (ORACLE, ACTIONS_ONLY)
@@ -114,7 +114,7 @@ def _interval_warning(episodes: int) -> str | None:
 def interval_note(trim: float, episodes: int) -> str:
     """One line on what the figures and their intervals are, for the tables' reader."""
     if trim > 0:
-        k = int(np.floor(trim * episodes))
+        k = trimmed_count(episodes, trim)
         mean = (f"next-state error, explained and history gains are {100 * trim:g}%-trimmed means over episodes "
                 f"({k} of {episodes} dropped at each end), with Tukey-McLaughlin intervals; the other figures: ")
     else:

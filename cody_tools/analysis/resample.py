@@ -219,9 +219,8 @@ def combined(partitions: list[list[np.ndarray]], stats: list[list[Statistic]], t
     pseudo = n * value - (n - 1) * drop
     rounded = [round(float(v), 6) for v in pseudo]
     if trim > 0:   # each partition's own trimmed figure gives the spread over partitions
-        full = [float(trimmed_t(n * f - (n - 1) * d, trim)[0]) for f, d in zip(full, loo)]
+        full = [trimmed_t(n * f - (n - 1) * d, trim)[0] for f, d in zip(full, loo)]
         mean, (value, se, df) = value, trimmed_t(pseudo, trim)
-        value, se = float(value), (None if se is None else float(se))
     else:
         mean, df = None, n - 1
     sd = float(np.std(full, ddof=1)) if len(full) > 1 else None
@@ -231,6 +230,11 @@ def combined(partitions: list[list[np.ndarray]], stats: list[list[Statistic]], t
     return Interval(value, value - half, value + half, n, len(full), sd, se, rounded, trim, mean)
 
 
+def trimmed_count(n: int, trim: float) -> int:
+    """How many of ``n`` values a trimmed mean drops at each end: floor(trim x n)."""
+    return int(np.floor(trim * n))
+
+
 def trimmed_t(values: np.ndarray, trim: float) -> tuple[Any, Any, int]:
     """The trimmed mean of ``values`` (k = floor(trim x n) dropped at each end), its
     Tukey-McLaughlin standard error (the sd of the values winsorized at those k, over
@@ -238,7 +242,7 @@ def trimmed_t(values: np.ndarray, trim: float) -> tuple[Any, Any, int]:
     Floats for a vector; arrays for a (B, n) stack (one sample per row)."""
     x = np.sort(np.asarray(values, dtype=np.float64), axis=-1)
     n = x.shape[-1]
-    k = int(np.floor(trim * n))
+    k = trimmed_count(n, trim)
     if n - 2 * k < 2:
         return np.median(x, axis=-1)[()], None, 0
     wins = np.clip(x, x[..., k:k + 1], x[..., n - k - 1:n - k])
