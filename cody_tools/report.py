@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import json
 import math
@@ -125,7 +126,8 @@ def _source_folders(cfg: dict, path: Path) -> list[Path]:
     source_path (relative to the seed folder), each only where the file there has the digest
     recorded beside it; then, for folders of older versions, config.json's encoder_init and
     transfer.json's checkpoint (a relative one was relative to where `cody transfer` ran: here,
-    or the repository's root)."""
+    or the repository's root); where none of those exists, the folders under the repository's
+    checkpoints/ whose encoder.pt has the recorded digest (a source and its arms committed apart)."""
     info, side = _transfer_info(path), run_files.source_info(path)
     found = []
     if isinstance(side.get("path"), str) and _recorded_match(path / side["path"], side.get("digest")):
@@ -134,7 +136,21 @@ def _source_folders(cfg: dict, path: Path) -> list[Path]:
             _recorded_match(path.parent / info["source_path"], info.get("source_digest")):
         found.append(path.parent / info["source_path"])
     found += _recorded_paths(cfg, info)
+    if not any(p.exists() for p in found):  # moved apart: the repository's copy of the same file
+        digests = {d for d in (side.get("digest"), info.get("source_digest")) if isinstance(d, str)}
+        found += [folder for d in digests for folder in _checkpoints_by_digest().get(d, [])]
     return [p if p.is_dir() else p.parent for p in found]
+
+
+@functools.cache
+def _checkpoints_by_digest() -> dict[str, list[Path]]:
+    """The run folders under the repository's checkpoints/ (one level down, and the campaign's),
+    by the digest of their encoder.pt: where a source committed under another path is found by
+    the digest a transfer run recorded of it (the file itself, not its name)."""
+    by_digest: dict[str, list[Path]] = defaultdict(list)
+    for file in sorted([*SHIPPED_ROOT.glob(f"*/{run_files.ENCODER}"), *SHIPPED_ROOT.glob(f"campaign/*/{run_files.ENCODER}")]):
+        by_digest[file_digest(file)].append(file.parent)
+    return dict(by_digest)
 
 
 def _recorded_paths(cfg: dict, info: dict) -> list[Path]:

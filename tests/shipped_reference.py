@@ -3,7 +3,9 @@
 ``python tests/shipped_reference.py`` (from the repository root) writes
 tests/data/shipped_outputs.json from the files in checkpoints/ as they are; it was run once,
 on the files as shipped before they were re-sealed with payload digests (#37), so
-tests/test_shipped_checkpoints.py can check that re-sealing changed no weight. For each shipped
+tests/test_shipped_checkpoints.py can check that re-sealing changed no weight.
+``python tests/shipped_reference.py <folder>...`` adds the entries of folders shipped later
+(already sealed when trained), each with the torch and CPU it was recorded on. For each shipped
 folder it records:
 
 - each file's payload digest (``checkpoints.payload_digest``: every tensor's bytes and every
@@ -81,16 +83,39 @@ def load_reference() -> dict[str, Any]:
     return data
 
 
+def _record(name: str) -> dict[str, Any]:
+    folder = CHECKPOINTS / name
+    return {"files": {f: file_record(folder / f) for f in ("encoder.pt", "policy.pt")},
+            "outputs": {k: v.tolist() for k, v in outputs(folder).items()}}
+
+
+def _environment() -> dict[str, Any]:
+    return {"torch": torch.__version__, "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+            "machine": platform.machine(), "threads": 1}
+
+
+def add(names: list[str]) -> None:
+    """Add the entries of folders shipped later, each with the environment it was recorded in;
+    the existing entries (the files as they were before sealing) are kept as they are."""
+    data = json.loads(REFERENCE.read_text())
+    taken = [n for n in names if n in data["checkpoints"]]
+    if taken:
+        raise SystemExit(f"already recorded: {', '.join(taken)} (an entry is written once)")
+    for name in names:
+        data["checkpoints"][name] = {**_record(name), "recorded_in": _environment()}
+    REFERENCE.write_text(json.dumps(data, indent=1) + "\n")
+    print(f"added {', '.join(names)} to {REFERENCE}", file=sys.stderr)
+
+
 def main() -> None:
-    checkpoints = {}
-    for name in SHIPPED:
-        folder = CHECKPOINTS / name
-        checkpoints[name] = {"files": {f: file_record(folder / f) for f in ("encoder.pt", "policy.pt")},
-                             "outputs": {k: v.tolist() for k, v in outputs(folder).items()}}
+    """No arguments: write the file anew for ``SHIPPED`` (done once, before sealing); folder
+    names: add their entries (``add``)."""
+    if len(sys.argv) > 1:
+        add(sys.argv[1:])
+        return
     data = {"made_by": "python tests/shipped_reference.py (see its docstring)",
-            "inputs": INPUTS_MADE,
-            "torch": torch.__version__, "cpu_capability": torch.backends.cpu.get_cpu_capability(),
-            "machine": platform.machine(), "threads": 1, "checkpoints": checkpoints}
+            "inputs": INPUTS_MADE, **_environment(),
+            "checkpoints": {name: _record(name) for name in SHIPPED}}
     REFERENCE.parent.mkdir(parents=True, exist_ok=True)
     REFERENCE.write_text(json.dumps(data, indent=1) + "\n")
     print(f"wrote {REFERENCE}", file=sys.stderr)

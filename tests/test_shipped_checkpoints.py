@@ -31,7 +31,7 @@ from shipped_reference import load_reference, outputs
 
 ROOT = Path(__file__).resolve().parent.parent / "checkpoints"
 SHIPPED = {"cartpole-balance-cody": "cody", "cartpole-balance-pixel-sac": "pixel-sac",
-           "cartpole-balance-rad": "rad", "walker-walk-cody": "cody"}
+           "cartpole-balance-rad": "rad", "walker-walk-cody": "cody", "cartpole-balance-non-pred": "non-pred"}
 FILES = ("encoder.pt", "policy.pt", "config.json", "run_info.json", "eval.csv", "train.csv")
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -47,9 +47,18 @@ def test_shipped_folder_is_complete(name):
         assert (ROOT / name / file).is_file(), f"{ROOT / name / file} is missing"
 
 
+# A source at the paper's networks is about 25 MB (encoder.pt 12.7, policy.pt 12.4: the actor repeats
+# the encoder); a snapshot or a replay buffer copied by mistake is 75 MB or more. The total leaves
+# room for the campaign's sources (#41: non-pred, curl, sac-ae) and no more.
+FOLDER_LIMIT_MB, TOTAL_LIMIT_MB = 30, 175
+
+
 def test_shipped_checkpoints_are_small():
-    total = sum((ROOT / n / f).stat().st_size for n in SHIPPED for f in FILES)
-    assert total < 100 * 2**20, f"shipped checkpoints take {total / 2**20:.1f} MB, the limit is 100 MB"
+    sizes = {n: sum((ROOT / n / f).stat().st_size for f in FILES) / 2**20 for n in SHIPPED}
+    for name, size in sizes.items():
+        assert size < FOLDER_LIMIT_MB, f"{name} takes {size:.1f} MB, the limit per folder is {FOLDER_LIMIT_MB} MB"
+    total = sum(sizes.values())
+    assert total < TOTAL_LIMIT_MB, f"shipped checkpoints take {total:.1f} MB, the limit is {TOTAL_LIMIT_MB} MB"
 
 
 @pytest.mark.parametrize("name,method", SHIPPED.items())
@@ -67,8 +76,8 @@ def test_shipped_encoder_metadata(name, method):
     for key in ("num_filters", "hidden_dim", "latent_dim", "frame_stack", "image_size"):
         assert cfg[key] == getattr(paper, key), key
     assert int(_eval_rows(folder)[-1]["step"]) == enc.meta["env_step"]
-    # cody keeps its dynamics model (used by `cody markov`'s own-model error); the others have none
-    assert (load_dynamics(folder / "encoder.pt") is not None) == (method == "cody")
+    # a method with a dynamics model (cody, non-pred) keeps it (`cody markov`'s own-model error)
+    assert (load_dynamics(folder / "encoder.pt") is not None) == METHODS[method].uses_dynamics
     z = enc.encode(np.zeros((2, 9, 84, 84), dtype=np.uint8))
     assert z.shape == (2, 50) and np.isfinite(z).all()
 
@@ -83,6 +92,21 @@ def test_shipped_checkpoints_are_what_their_names_say():
     assert "encoder_update" in pixel_sac, "a 0.1 pixel-sac run shifted its inputs: that is rad"
     rad = json.loads((ROOT / "cartpole-balance-rad" / "config.json").read_text())
     assert rad["method"] == "rad" and "relabelled" in rad  # 0.1's augmented pixel-sac, renamed
+
+
+def test_shipped_non_pred_has_the_shipped_codys_config_but_its_method_and_precision():
+    """#41: the ablation is trained as the CoDy it is compared with, in every field that existed then."""
+    cody = json.loads((ROOT / "cartpole-balance-cody" / "config.json").read_text())
+    non_pred = json.loads((ROOT / "cartpole-balance-non-pred" / "config.json").read_text())
+    cody["aux_lr"] = cody.pop("encoder_lr")  # renamed since, same meaning
+    differ = {k for k in cody if cody[k] != non_pred.get(k)}
+    assert differ == {"method", "amp"}, differ
+    assert (non_pred["method"], non_pred["amp"], cody["amp"]) == ("non-pred", False, True)
+    # the fields added since hold values that train as before: `augment` (extra shifts for a method
+    # that does not shift; non-pred shifts anyway), no videos; the decoder's are unused by non-pred
+    added = set(non_pred) - set(cody)
+    assert added == {"augment", "video_every", "decoder_lr", "decoder_latent_lambda", "decoder_weight_lambda"}, added
+    assert (non_pred["augment"], non_pred["video_every"]) == (False, -1)
 
 
 @pytest.mark.parametrize("name", SHIPPED)

@@ -501,6 +501,31 @@ def test_shipped_transfer_sources():
     assert set(sources[("cartpole-swingup", "pixel-sac")]) == {"none"}
 
 
+def test_a_source_committed_apart_from_its_arm_is_found_by_its_digest(tmp_path):
+    """A campaign arm recorded its source's path on the training machine; committed elsewhere, the
+    path leads nowhere, and the repository's copy of the source is found by the file's digest."""
+    from cody_tools.fileio import file_digest
+    from cody_tools.report import find_runs
+
+    shipped = Path(__file__).resolve().parents[1] / "checkpoints" / "cartpole-balance-non-pred"
+    gone = tmp_path / "gone" / "cartpole-balance-non-pred-fp32"
+    digest = file_digest(shipped / "encoder.pt")
+    info = {"source_task": "cartpole-balance", "source_method": "non-pred", "source_digest": digest,
+            "source_path": "../../gone-too/cartpole-balance-non-pred-fp32/encoder.pt"}
+    write_transfer_seed(tmp_path / "arm", 1, [(0, 0), (100, 500)], [(0, 0), (100, 50)], gone, info)
+    arm = tmp_path / "arm" / "seed1" / "transfer"
+    (arm / "source.json").write_text(json.dumps({"path": "../../../gone/x/encoder.pt", "digest": digest}))
+    run = next(r for r in find_runs(tmp_path / "arm") if r.method.startswith("transfer"))
+    assert run.source == "100K env steps of cartpole-balance (non-pred), frozen"
+    # another digest finds nothing: never a folder guessed from a name
+    (arm / "source.json").write_text(json.dumps({"path": "../../../gone/x/encoder.pt", "digest": "0" * 64}))
+    (tmp_path / "arm" / "seed1" / "transfer.json").write_text(json.dumps({**info, "source_digest": "0" * 64}))
+    import cody_tools.report as report
+    report._checkpoints_by_digest.cache_clear()
+    run = next(r for r in find_runs(tmp_path / "arm") if r.method.startswith("transfer"))
+    assert "env steps unknown" in run.source, run.source
+
+
 def test_pooled_source_names_each_text_once():
     from cody_tools.report import pooled_source
 
