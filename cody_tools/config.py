@@ -168,7 +168,8 @@ FIELD_NAMES = tuple(f.name for f in dataclasses.fields(TrainConfig))
 # fields a resumed run may change; every other field must match the saved config
 RESUMABLE_FIELDS = ("steps", "device", "progress", "tensorboard", "video_every")
 # what a config.json written before a field existed meant by it (the behaviour of that version)
-LEGACY_VALUES: dict[str, Any] = {"encoder_update": "joint"}
+# (before `augment`, a method shifted its inputs exactly when its method table says so: False)
+LEGACY_VALUES: dict[str, Any] = {"encoder_update": "joint", "augment": False}
 # fields of older versions under their new names
 RENAMED: dict[str, str] = {"encoder_lr": "aux_lr"}
 

@@ -253,8 +253,9 @@ AUX_FIELDS = frozenset({"aux_lr", "encoder_update", "action_embed_dim", "action_
 
 def pooled_config(cfg: dict) -> dict[str, str]:
     """What must be equal for two runs to be seeds of one arm: every config field (a field the
-    config predates at its legacy value) except ``OUTPUT_ONLY`` and ``BUDGET_FIELDS``, and
-    ``AUX_FIELDS`` for a run that trains no auxiliary objective; values as JSON, and the encoder
+    config predates at its legacy value) except ``OUTPUT_ONLY``, ``BUDGET_FIELDS`` and the fields
+    only objectives it does not train read (``AUX_FIELDS`` too for a run that trains none);
+    values as JSON, and the encoder
     a transfer loaded by ``encoder_name`` (one encoder, copied to two machines, is one source;
     two external encoders in one folder are two)."""
     full = {**legacy_fields(cfg), **cfg}
@@ -264,11 +265,24 @@ def pooled_config(cfg: dict) -> dict[str, str]:
     trains_aux = method is None or bool(method.objectives)
     if full.get("encoder_init") and full.get("freeze_encoder", True):
         trains_aux = False   # frozen: only the new heads learn
-    skip = OUTPUT_ONLY | BUDGET_FIELDS | (frozenset() if trains_aux else AUX_FIELDS)
+    unread = frozenset() if method is None else _unread_objective_fields(method.objectives if trains_aux else ())
+    skip = OUTPUT_ONLY | BUDGET_FIELDS | unread
     out = {k: json.dumps(v, sort_keys=True) for k, v in full.items() if k not in skip}
     if out.pop("encoder_init", None) is not None and full["encoder_init"]:
         out["encoder"] = encoder_name(full["encoder_init"])
     return out
+
+
+def _unread_objective_fields(trained: Sequence[str]) -> frozenset[str]:
+    """Config fields read only by auxiliary objectives other than ``trained`` (none trained: also
+    ``AUX_FIELDS``, as for pixel-sac or a frozen transfer's heads): no value of them changes the
+    run, and a config written before such an objective existed lacks them (the decoder's fields
+    in a CoDy config of before sac-ae)."""
+    from .losses import OBJECTIVES
+
+    read = {f for name in trained for f in OBJECTIVES[name].named_fields()}
+    unread = {f for name, o in OBJECTIVES.items() if name not in trained for f in o.named_fields()}
+    return frozenset(unread - read) | (frozenset() if trained else AUX_FIELDS)
 
 
 def config_differences(configs: list[dict]) -> list[str]:

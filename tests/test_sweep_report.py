@@ -359,6 +359,29 @@ def test_report_splits_seeds_that_differ_in_any_setting_but_outputs(tmp_path):
     assert labels == {"cody [amp=true]": 2, "cody [amp=false]": 1}
 
 
+def test_fields_a_config_predates_pool_when_the_run_never_read_them(tmp_path):
+    """A CoDy config of before sac-ae lacks the decoder's fields and `augment`: it pools with one
+    that has them at values CoDy never reads; for sac-ae, which reads them, they split the arm."""
+    from cody_tools.report import pooled_config
+
+    root = tmp_path / "runs"
+    evals = [(0, 10), (100_000, 500)]
+    decoder = {"decoder_lr": 1e-3, "decoder_latent_lambda": 1e-6, "decoder_weight_lambda": 1e-7}
+    write_run(root, "cartpole-swingup", "cody", 1, evals)
+    write_run(root, "cartpole-swingup", "cody", 2, evals, augment=False, **decoder)
+    write_run(root, "cartpole-swingup", "cody", 3, evals, augment=True)  # read by no cody update, but set
+    write_run(root, "cartpole-swingup", "sac-ae", 1, evals, **decoder)
+    write_run(root, "cartpole-swingup", "sac-ae", 2, evals, **{**decoder, "decoder_lr": 3e-4})
+    labels = {r["method"]: int(r["n_seeds"]) for r in rows(make_report(root, [100_000], tmp_path / "o").table_csv)}
+    assert labels == {"cody [augment=false]": 2, "cody [augment=true]": 1,
+                      "sac-ae [decoder_lr=0.001]": 1, "sac-ae [decoder_lr=0.0003]": 1}
+    # cody reads its own weights, not the decoder's; a frozen transfer's heads read no objective's
+    cody = pooled_config({"task": "t", "method": "cody", "tmi_weight": 100.0, **decoder})
+    assert "tmi_weight" in cody and not set(decoder) & set(cody)
+    frozen = pooled_config({"task": "t", "method": "cody", "tmi_weight": 100.0, "encoder_init": "a/b/encoder.pt", **decoder})
+    assert "tmi_weight" not in frozen and not set(decoder) & set(frozen) and frozen["encoder"] == "b"
+
+
 @pytest.mark.parametrize("folder", ["transfer-cartpole", "transfer-walker", "markov-cartpole"])
 def test_shipped_rows_pool_only_seeds_of_one_config(folder):
     from cody_tools.report import config_differences, find_runs
