@@ -32,6 +32,8 @@ SHIPPED_ROOT = Path(__file__).resolve().parents[1] / run_files.ROOT
 SEED_LINES_BELOW = 5   # curves: fewer seeds than this draw each seed, not a t band
 PAPER_RANGE = (0, 1000)
 LINE_STYLES = {"scratch": "-", "frozen": "--", "finetuned": "-."}
+# markers that tell apart arms of one colour and line style (one method in several settings)
+VARIANT_MARKERS = ("o", "s", "^", "D", "v", "P")
 
 
 @dataclass
@@ -569,7 +571,7 @@ def compute_markdown(runs: list[Run]) -> str:
     for (task, method), group in sorted(groups.items()):
         secs = [r.seconds_per_1k for r in group]
         devices = ", ".join(sorted({r.device for r in group}))
-        paper = PAPER_COMPUTE.get(method.split("[")[0])
+        paper = PAPER_COMPUTE.get(base_label(method))
         ref = f"{paper[0]}-{paper[1]}" if paper else ""
         lines.append(f"| {task} | {method} | {np.mean(secs):.1f} | {len(group)} | {devices} | {ref} |")
     return "\n".join(lines)
@@ -597,10 +599,12 @@ def _spread_title(counts: list[int]) -> str:
 def curves_figure(runs: list[Run], task: str, paper_range: bool = False):
     """The figure of ``curves_png``: per method the mean over seeds, each seed as a thin line under
     it with fewer than 5 seeds, else a 95% t band; one palette colour per method (a transfer arm
-    takes its source method's, dashed frozen, dash-dotted finetuned)."""
+    takes its source method's, dashed frozen, dash-dotted finetuned), and a marker per arm where
+    several share a colour and style (``_variant_markers``)."""
     fig = new_figure(7, 4.5)
     ax = fig.add_subplot()
     by_method = {k[1]: g for k, g in _groups([r for r in runs if r.task == task]).items()}
+    markers = _variant_markers(by_method)
     counts = []
     for index, (method, group) in enumerate(by_method.items()):
         steps, mean, half = mean_band([dict(r.evals) for r in group])
@@ -608,7 +612,8 @@ def curves_figure(runs: list[Run], task: str, paper_range: bool = False):
             continue
         counts.append(len(group))
         color, style = method_color(group[0].color_method, index), LINE_STYLES[group[0].mode]
-        ax.plot(steps, mean, color=color, linestyle=style, linewidth=2, label=f"{method} (n={len(group)})")
+        ax.plot(steps, mean, color=color, linestyle=style, linewidth=2, marker=markers[method], markersize=5,
+                label=f"{method} (n={len(group)})")
         if len(group) > 1 and draws_seeds(len(group)):
             for r in group:
                 ax.plot([s for s, _ in r.evals], [v for _, v in r.evals], color=color, linestyle=style,
@@ -623,6 +628,18 @@ def curves_figure(runs: list[Run], task: str, paper_range: bool = False):
     ax.legend(fontsize=8)
     fig.tight_layout()
     return fig
+
+
+def _variant_markers(by_method: dict[str, list[Run]]) -> dict[str, str | None]:
+    """A marker per arm where arms share a colour and line style (one method in two settings,
+    e.g. ``cody [amp=true]`` and ``cody [amp=false]``), so that each line is told apart; None
+    for an arm whose colour and style are its own."""
+    kinds = {m: (g[0].color_method, g[0].mode) for m, g in by_method.items()}
+    shared = defaultdict(list)
+    for method, kind in kinds.items():
+        shared[kind].append(method)
+    return {m: VARIANT_MARKERS[shared[k].index(m) % len(VARIANT_MARKERS)] if len(shared[k]) > 1 else None
+            for m, k in kinds.items()}
 
 
 def curves_png(runs: list[Run], task: str, path: Path, paper_range: bool = False) -> Path:

@@ -375,6 +375,9 @@ def test_fields_a_config_predates_pool_when_the_run_never_read_them(tmp_path):
     labels = {r["method"]: int(r["n_seeds"]) for r in rows(make_report(root, [100_000], tmp_path / "o").table_csv)}
     assert labels == {"cody [augment=false]": 2, "cody [augment=true]": 1,
                       "sac-ae [decoder_lr=0.001]": 1, "sac-ae [decoder_lr=0.0003]": 1}
+    # the paper's compute figure stands beside every arm of its method, whatever its label adds
+    compute = (tmp_path / "o" / "compute.md").read_text()
+    assert compute.count("| 14-56 |") == 2 and compute.count("| 10-38 |") == 2, compute
     # cody reads its own weights, not the decoder's; a frozen transfer's heads read no objective's
     cody = pooled_config({"task": "t", "method": "cody", "tmi_weight": 100.0, **decoder})
     assert "tmi_weight" in cody and not set(decoder) & set(cody)
@@ -584,6 +587,21 @@ def test_curves_draw_seeds_below_five_and_bands_from_five(tmp_path):
     assert "thin lines: seeds" in ax.get_title() and "band: 95% t interval over n seeds" in ax.get_title()
     assert ax.get_ylim()[1] < 100  # fits the data
     assert curves_figure(find_runs(root), "cartpole-swingup", paper_range=True).axes[0].get_ylim() == (0, 1000)
+
+
+def test_curves_tell_apart_arms_of_one_method_in_two_settings(tmp_path):
+    from cody_tools.report import curves_figure, find_runs
+
+    root = tmp_path / "runs"
+    write_run(root, "cartpole-swingup", "cody", 1, [(0, 20), (100, 40)], amp=True)
+    write_run(root, "cartpole-swingup", "cody", 2, [(0, 20), (100, 60)], amp=False)
+    write_run(root, "cartpole-swingup", "pixel-sac", 1, [(0, 20), (100, 30)])
+    ax = curves_figure(find_runs(root), "cartpole-swingup").axes[0]
+    by_label = {line.get_label(): line for line in ax.lines}
+    amp_on, amp_off = by_label["cody [amp=true] (n=1)"], by_label["cody [amp=false] (n=1)"]
+    assert amp_on.get_color() == amp_off.get_color() and amp_on.get_linestyle() == amp_off.get_linestyle()
+    assert {amp_on.get_marker(), amp_off.get_marker()} == {"o", "s"}
+    assert by_label["pixel-sac (n=1)"].get_marker() in ("None", None, "")  # its colour is its own
 
 
 def test_probability_of_improvement_interval_ignores_and_keeps_the_global_rng():
