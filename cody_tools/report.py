@@ -218,18 +218,31 @@ def _env_steps(folder: Path) -> int | None:
     return None
 
 
+def _precision(folder: Path) -> str | None:
+    """The precision the run in ``folder`` trained in, by its config.json's ``amp``: "bfloat16"
+    (autocast) or "float32"; None where its config does not say."""
+    if not (folder / run_files.CONFIG).is_file():
+        return None
+    amp = run_files.read_json(folder).get("amp")
+    return None if not isinstance(amp, bool) else "bfloat16" if amp else "float32"
+
+
 def source_text(cfg: dict, path: Path) -> str:
     """What a run was given before its task: "none" from scratch, else e.g. "100K env steps of
-    cartpole-balance (cody), frozen", the budget read off the source run's files ("env steps
-    unknown" when no path the run recorded leads to them)."""
+    cartpole-balance (cody, bfloat16), frozen", the budget and precision read off the source
+    run's files ("env steps unknown" when no path the run recorded leads to them; no precision
+    where its config does not say)."""
     if not cfg.get("encoder_init"):
         return "none"
     method, task = _transfer_source(cfg, path)
-    what = f"{task} ({method})" if task else method
     for folder in _source_folders(cfg, path):
         steps = _env_steps(folder)
         if steps is not None:
+            precision = _precision(folder)
+            label = f"{method}, {precision}" if precision else method
+            what = f"{task} ({label})" if task else label
             return f"{step_label(steps)} env steps of {what}, {_mode(cfg)}"
+    what = f"{task} ({method})" if task else method
     return f"{what} (env steps unknown), {_mode(cfg)}"
 
 

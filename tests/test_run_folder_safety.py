@@ -351,7 +351,7 @@ def test_report_reads_a_moved_source_by_its_recorded_path_and_never_by_name(move
     new, cfg = moved_transfer
     arm = new / "t" / "seed3" / "transfer"
     saved = runs.read_json(arm)
-    assert source_text(saved, arm) == "160 env steps of cartpole-swingup (cody), frozen"
+    assert source_text(saved, arm) == "160 env steps of cartpole-swingup (cody, float32), frozen"
     # without source.json (an older folder) a folder of the same name elsewhere is not guessed
     (arm / runs.SOURCE_INFO).unlink()
     monkeypatch.chdir(tmp_path)

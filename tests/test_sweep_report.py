@@ -490,7 +490,7 @@ def test_report_rows_have_iqm_last_three_source_and_pairs(tmp_path):
     src = tmp_path / "src"
     src.mkdir()
     (src / "config.json").write_text(json.dumps({"task": "cartpole-balance", "method": "cody", "steps": 12_345,
-                                                 "encoder_update": "separate"}))
+                                                 "encoder_update": "separate", "amp": False}))
     write_transfer_seed(root / "tr", 1, [(0, 0), (100, 950)], [(0, 0), (100, 50)], src, None)
     res = make_report(root, [100], tmp_path / "out", paper=False)
     table = {r["method"]: r for r in rows(res.table_csv)}
@@ -499,7 +499,7 @@ def test_report_rows_have_iqm_last_three_source_and_pairs(tmp_path):
     assert float(cody["last3_mean"]) == pytest.approx(np.mean([(0 + v / 2 + v) / 3 for v in finals["cody"]]))
     assert cody["source"] == "none" and cody["n_seeds"] == "4"
     assert table["transfer[frozen cody from cartpole-balance]"]["source"] == \
-        "12345 env steps of cartpole-balance (cody), frozen"
+        "12345 env steps of cartpole-balance (cody, float32), frozen"
     md = res.table_md.read_text()
     assert "| 950 | 950 (one seed: no interval) |" in md
     pairs = {(r["a"], r["b"]): r for r in rows(res.improvement_csv)}
@@ -521,9 +521,9 @@ def test_shipped_transfer_sources():
     # cartpole's cody runs recorded another clone's absolute path; their source.json, written
     # after the run, names the shipped checkpoint by the digest of the file they loaded
     assert pooled_source(sources[("cartpole-swingup", "transfer[frozen cody from cartpole-balance]")]) == \
-        f"{steps['cartpole-balance-cody']}K env steps of cartpole-balance (cody), frozen"
+        f"{steps['cartpole-balance-cody']}K env steps of cartpole-balance (cody, bfloat16), frozen"
     assert pooled_source(sources[("walker-run", "transfer[frozen cody from walker-walk]")]) == \
-        f"{steps['walker-walk-cody']}K env steps of walker-walk (cody), frozen"
+        f"{steps['walker-walk-cody']}K env steps of walker-walk (cody, bfloat16), frozen"
     assert set(sources[("cartpole-swingup", "pixel-sac")]) == {"none"}
 
 
@@ -542,7 +542,7 @@ def test_a_source_committed_apart_from_its_arm_is_found_by_its_digest(tmp_path):
     arm = tmp_path / "arm" / "seed1" / "transfer"
     (arm / "source.json").write_text(json.dumps({"path": "../../../gone/x/encoder.pt", "digest": digest}))
     run = next(r for r in find_runs(tmp_path / "arm") if r.method.startswith("transfer"))
-    assert run.source == "100K env steps of cartpole-balance (non-pred), frozen"
+    assert run.source == "100K env steps of cartpole-balance (non-pred, float32), frozen"
     # another digest finds nothing: never a folder guessed from a name
     (arm / "source.json").write_text(json.dumps({"path": "../../../gone/x/encoder.pt", "digest": "0" * 64}))
     (tmp_path / "arm" / "seed1" / "transfer.json").write_text(json.dumps({**info, "source_digest": "0" * 64}))
