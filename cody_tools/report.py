@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import csv
-import functools
 import io
 import json
 import math
@@ -14,21 +13,21 @@ from pathlib import Path
 
 import numpy as np
 
-from .errors import CheckpointError, UsageError
+from .errors import UsageError
 from .analysis.conjecture import Transfer
 from .analysis.plots import mean_band, new_figure, save_figure
 from .analysis.rl_stats import Estimate, iqm, last_mean, probability_of_improvement
-from .fileio import atomic_write_text, file_digest
+from .fileio import atomic_write_text
 from . import runs as run_files
 from .config import PRESETS, legacy_fields, preset_of
 from .method_table import METHODS, trained_as
-from .tasks import TASKS
 from .paper import PAPER_COMPUTE, paper_value
 from .palette import method_color
 from .report_config import ReportConfig, parse_steps  # noqa: F401 (the options; re-exported)
+from .report_sources import (SHIPPED_ROOT, base_label, encoder_digest, encoder_name,  # noqa: F401 (re-exported)
+                             markov_digest, palette_method, run_mode, source_text, step_label,
+                             transfer_source)
 
-# the repository's shipped run folders, wherever `cody report` is started from
-SHIPPED_ROOT = Path(__file__).resolve().parents[1] / run_files.ROOT
 SEED_LINES_BELOW = 5   # curves: fewer seeds than this draw each seed, not a t band
 PAPER_RANGE = (0, 1000)
 LINE_STYLES = {"scratch": "-", "frozen": "--", "finetuned": "-."}
@@ -71,189 +70,17 @@ class Cell:
     source: str = "none"
 
 
-def _mode(cfg: dict) -> str:
-    """'frozen' or 'finetuned' for a transfer run (it loaded an encoder), else 'scratch'."""
-    if not cfg.get("encoder_init"):
-        return "scratch"
-    return "frozen" if cfg.get("freeze_encoder", True) else "finetuned"
-
-
 def _method_label(cfg: dict, path: Path) -> str:
     # a transfer run trains pixel-sac heads on a loaded encoder: named by its source, not its folder
     if cfg.get("encoder_init"):
-        method, task = _transfer_source(cfg, path)
-        return f"transfer[{_mode(cfg)} {method} from {task}]" if task else f"transfer[{_mode(cfg)} {method}]"
+        method, task = transfer_source(cfg, path)
+        return f"transfer[{run_mode(cfg)} {method} from {task}]" if task else f"transfer[{run_mode(cfg)} {method}]"
     method = trained_as(cfg)
     if run_files.transfer_arm_of(path) == "baseline":
         return f"{method} (transfer baseline)"
     return method
 
 
-def _transfer_info(path: Path) -> dict:
-    """The seed's transfer.json of a transfer arm, else {}."""
-    info = path.parent / run_files.TRANSFER_INFO
-    if run_files.transfer_arm_of(path) and info.is_file():
-        return run_files.read_json(path.parent, run_files.TRANSFER_INFO)
-    return {}
-
-
-def _transfer_source(cfg: dict, path: Path) -> tuple[str, str | None]:
-    """(method, task) of a transfer run's encoder: from its seed's transfer.json, else the
-    source run's config.json (in a folder ``_source_folders`` finds), else the recorded source
-    folder's name (``<task>-<method>[-seed<N>]``); (folder name, None) when none of them tells."""
-    data = _transfer_info(path)
-    if "source_task" in data and "source_method" in data:
-        return data["source_method"], data["source_task"]
-    for src in _source_folders(cfg, path):
-        if (src / run_files.CONFIG).is_file():
-            data = run_files.read_json(src)
-            if "task" in data and "method" in data:
-                return trained_as(data), data["task"]
-    src = Path(cfg["encoder_init"]).parent
-    parsed = run_files.parse_run_name(src.name, TASKS, METHODS)
-    return (parsed[1], parsed[0]) if parsed else (src.name, None)
-
-
-def _recorded_match(path: Path, digest: object) -> bool:
-    """Whether ``path`` holds the source a digest was recorded of (no digest: whether it exists)."""
-    if not isinstance(digest, str):
-        return path.exists()
-    file = run_files.encoder_file(path)
-    return file.is_file() and file_digest(file) == digest
-
-
-def _source_folders(cfg: dict, path: Path) -> list[Path]:
-    """Folders that may hold the source run, each by a path the run recorded, never guessed from a
-    name: the arm's source.json path (relative to the arm) and the seed's transfer.json
-    source_path (relative to the seed folder), each only where the file there has the digest
-    recorded beside it; then, for folders of older versions, config.json's encoder_init and
-    transfer.json's checkpoint (a relative one was relative to where `cody transfer` ran: here,
-    or the repository's root); where none of those exists, the folders under the repository's
-    checkpoints/ whose encoder.pt has the recorded digest (a source and its arms committed apart)."""
-    info, side = _transfer_info(path), run_files.source_info(path)
-    found = []
-    if isinstance(side.get("path"), str) and _recorded_match(path / side["path"], side.get("digest")):
-        found.append(path / side["path"])
-    if isinstance(info.get("source_path"), str) and \
-            _recorded_match(path.parent / info["source_path"], info.get("source_digest")):
-        found.append(path.parent / info["source_path"])
-    found += _recorded_paths(cfg, info)
-    if not any(p.exists() for p in found):  # moved apart: the repository's copy of the same file
-        digests = {d for d in (side.get("digest"), info.get("source_digest")) if isinstance(d, str)}
-        found += [folder for d in digests for folder in _checkpoints_by_digest().get(d, [])]
-    return [p if p.is_dir() else p.parent for p in found]
-
-
-@functools.cache
-def _checkpoints_by_digest() -> dict[str, list[Path]]:
-    """The run folders under the repository's checkpoints/ (one level down, and the campaign's),
-    by the digest of their encoder.pt: where a source committed under another path is found by
-    the digest a transfer run recorded of it (the file itself, not its name)."""
-    by_digest: dict[str, list[Path]] = defaultdict(list)
-    for file in sorted([*SHIPPED_ROOT.glob(f"*/{run_files.ENCODER}"), *SHIPPED_ROOT.glob(f"campaign/*/{run_files.ENCODER}")]):
-        by_digest[file_digest(file)].append(file.parent)
-    return dict(by_digest)
-
-
-def _recorded_paths(cfg: dict, info: dict) -> list[Path]:
-    """The source paths of older folders: config.json's encoder_init and transfer.json's
-    checkpoint, each relative one also from the repository's root (where `cody transfer` ran)."""
-    recorded = [Path(cfg["encoder_init"])] + ([Path(info["checkpoint"])] if info.get("checkpoint") else [])
-    return recorded + [SHIPPED_ROOT.parent / p for p in recorded if not p.is_absolute()]
-
-
-def _digest_at(paths: list[Path]) -> str | None:
-    """``encoders.source_digest`` of the first of ``paths`` that holds a readable encoder."""
-    from .encoders import source_digest
-
-    for path in paths:
-        if path.exists():
-            try:
-                return source_digest(path)
-            except (CheckpointError, UsageError):
-                continue
-    return None
-
-
-def encoder_digest(cfg: dict, path: Path) -> str | None:
-    """The digest (``EncoderSource.digest``) of the encoder the transfer run in ``path`` loaded:
-    the one its source.json or its seed's transfer.json records, else (folders of older versions)
-    that of the file at a path it recorded, where one is; None where neither tells."""
-    info = _transfer_info(path)
-    for recorded in (run_files.source_info(path).get("digest"), info.get("source_digest")):
-        if isinstance(recorded, str):
-            return recorded
-    return _digest_at(_recorded_paths(cfg, info))
-
-
-def markov_digest(row: dict) -> str | None:
-    """The encoder digest of a markov.json row: the one it records, else (files of older versions)
-    that of the file at its checkpoint path, from here or from the repository's root."""
-    if isinstance(row.get("digest"), str):
-        return row["digest"]
-    if not isinstance(row.get("checkpoint"), str):
-        return None
-    ckpt = Path(row["checkpoint"])
-    return _digest_at([ckpt] + ([] if ckpt.is_absolute() else [SHIPPED_ROOT.parent / ckpt]))
-
-
-def encoder_name(encoder_init: str) -> str:
-    """A loaded encoder's short name: its run folder's for a cody encoder.pt, else its file's stem
-    (an external encoder's sidecar and network file share it)."""
-    path = Path(encoder_init)
-    return path.parent.name if path.name == run_files.ENCODER else path.stem
-
-
-def _env_steps(folder: Path) -> int | None:
-    """Env steps of the run in ``folder``: its config.json's ``steps``, else its encoder.pt's ``env_step``."""
-    if (folder / run_files.CONFIG).is_file():
-        steps = run_files.read_json(folder).get("steps")
-        if isinstance(steps, int):
-            return steps
-    if (folder / run_files.ENCODER).is_file():
-        from .checkpoints import read_checkpoint
-
-        step = read_checkpoint(folder / run_files.ENCODER, None, mmap=True).get("env_step")
-        return step if isinstance(step, int) else None
-    return None
-
-
-def _precision(folder: Path) -> str | None:
-    """The precision the run in ``folder`` trained in, by its config.json's ``amp``: "bfloat16"
-    (autocast) or "float32"; None where its config does not say."""
-    if not (folder / run_files.CONFIG).is_file():
-        return None
-    amp = run_files.read_json(folder).get("amp")
-    return None if not isinstance(amp, bool) else "bfloat16" if amp else "float32"
-
-
-def source_text(cfg: dict, path: Path) -> str:
-    """What a run was given before its task: "none" from scratch, else e.g. "100K env steps of
-    cartpole-balance (cody, bfloat16), frozen", the budget and precision read off the source
-    run's files ("env steps unknown" when no path the run recorded leads to them; no precision
-    where its config does not say)."""
-    if not cfg.get("encoder_init"):
-        return "none"
-    method, task = _transfer_source(cfg, path)
-    for folder in _source_folders(cfg, path):
-        steps = _env_steps(folder)
-        if steps is not None:
-            precision = _precision(folder)
-            label = f"{method}, {precision}" if precision else method
-            what = f"{task} ({label})" if task else label
-            return f"{step_label(steps)} env steps of {what}, {_mode(cfg)}"
-    what = f"{task} ({method})" if task else method
-    return f"{what} (env steps unknown), {_mode(cfg)}"
-
-
-def _color_method(cfg: dict, path: Path) -> str:
-    """The method whose colour a run's curve takes: a transfer run takes its source's."""
-    method = _transfer_source(cfg, path)[0] if cfg.get("encoder_init") else trained_as(cfg)
-    return base_label(method.split("[")[0])
-
-
-# config fields that only say what a run writes or where it ran, never what it learns: seeds of
-# one arm may differ in them and still pool
 OUTPUT_ONLY = frozenset({"seed", "progress", "tensorboard", "video_every", "device"})
 # the budget changes nothing before it is reached (a run extended with --resume --steps rewrites
 # it): seeds of one arm may differ in it and still pool, and the row's source says so
@@ -270,9 +97,8 @@ def pooled_config(cfg: dict) -> dict[str, str]:
     """What must be equal for two runs to be seeds of one arm: every config field (a field the
     config predates at its legacy value) except ``OUTPUT_ONLY``, ``BUDGET_FIELDS`` and the fields
     only objectives it does not train read (``AUX_FIELDS`` too for a run that trains none);
-    values as JSON, and the encoder
-    a transfer loaded by ``encoder_name`` (one encoder, copied to two machines, is one source;
-    two external encoders in one folder are two)."""
+    values as JSON, and the encoder a transfer loaded by ``encoder_name`` (one encoder, copied
+    to two machines, is one source; two external encoders in one folder are two)."""
     full = {**legacy_fields(cfg), **cfg}
     if "encoder_lr" in full and "aux_lr" not in full:   # the old name of aux_lr
         full["aux_lr"] = full.pop("encoder_lr")
@@ -328,11 +154,6 @@ def name_differences(runs: list[Run]) -> None:
             r.method += " [" + ", ".join(f"{k}={r.signature.get(k, '-')}" for k in differ) + "]"
 
 
-def base_label(label: str) -> str:
-    """A label without the settings ``name_differences`` added (for the paper's numbers)."""
-    return label.split(" [")[0]
-
-
 def find_runs(root: Path) -> list[Run]:
     """Every folder under ``root`` that holds config.json and eval.csv, labelled so that one label
     is one experiment: the method it really trained (``trained_as``), a transfer's source and
@@ -351,7 +172,7 @@ def find_runs(root: Path) -> list[Run]:
         rows = [(r["step"], r["return_mean"]) for r in run_files.read_eval(folder)]
         runs.append(Run(folder, cfg["task"], _method_label(cfg, folder), int(cfg.get("seed", 0)),
                         rows, run_files.seconds_per_1k(folder), device, _signature(cfg),
-                        source_text(cfg, folder), _color_method(cfg, folder), _mode(cfg),
+                        source_text(cfg, folder), palette_method(cfg, folder), run_mode(cfg),
                         pooled_config(cfg).get("encoder", ""), eval_interval(cfg, rows),
                         cfg["steps"] if isinstance(cfg.get("steps"), int) else None))
     name_differences(runs)
@@ -438,11 +259,6 @@ def _n_of(n: int, wanted: int) -> str:
 
 def _fmt_n(cell: Cell) -> str:
     return _n_of(cell.n, cell.wanted)
-
-
-def step_label(step: int) -> str:
-    """100000 -> '100K'; steps that are not whole thousands stay as they are."""
-    return f"{step // 1000}K" if step % 1000 == 0 else str(step)
 
 
 TABLE_NOTES = (

@@ -546,8 +546,8 @@ def test_a_source_committed_apart_from_its_arm_is_found_by_its_digest(tmp_path):
     # another digest finds nothing: never a folder guessed from a name
     (arm / "source.json").write_text(json.dumps({"path": "../../../gone/x/encoder.pt", "digest": "0" * 64}))
     (tmp_path / "arm" / "seed1" / "transfer.json").write_text(json.dumps({**info, "source_digest": "0" * 64}))
-    import cody_tools.report as report
-    report._checkpoints_by_digest.cache_clear()
+    import cody_tools.report_sources as sources
+    sources._checkpoints_by_digest.cache_clear()
     run = next(r for r in find_runs(tmp_path / "arm") if r.method.startswith("transfer"))
     assert "env steps unknown" in run.source, run.source
 
