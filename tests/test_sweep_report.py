@@ -509,22 +509,28 @@ def test_report_rows_have_iqm_last_three_source_and_pairs(tmp_path):
 
 
 def test_shipped_transfer_sources():
-    from cody_tools.report import find_runs, pooled_source
+    from cody_tools.report import base_label, find_runs, pooled_source
 
     docs = Path(__file__).resolve().parents[1] / "docs" / "results"
     ckpt = Path(__file__).resolve().parents[1] / "checkpoints"
     steps = {n: json.loads((ckpt / n / "config.json").read_text())["steps"] // 1000
              for n in ("cartpole-balance-cody", "walker-walk-cody")}
-    sources: dict[tuple[str, str], list[str]] = {}
+    sources: dict[tuple[str, str, str], list[str]] = {}
     for r in find_runs(docs / "transfer-cartpole") + find_runs(docs / "transfer-walker"):
-        sources.setdefault((r.task, r.method), []).append(r.source)
+        sources.setdefault((r.task, base_label(r.method), r.encoder), []).append(r.source)
     # cartpole's cody runs recorded another clone's absolute path; their source.json, written
     # after the run, names the shipped checkpoint by the digest of the file they loaded
-    assert pooled_source(sources[("cartpole-swingup", "transfer[frozen cody from cartpole-balance]")]) == \
+    frozen_cody = ("cartpole-swingup", "transfer[frozen cody from cartpole-balance]")
+    assert pooled_source(sources[(*frozen_cody, "cartpole-balance-cody")]) == \
         f"{steps['cartpole-balance-cody']}K env steps of cartpole-balance (cody, bfloat16), frozen"
-    assert pooled_source(sources[("walker-run", "transfer[frozen cody from walker-walk]")]) == \
+    # the campaign's float32 arms recorded the campaign clone's path; found by digest as well
+    for method, encoder in (("cody", "cartpole-balance-cody-fp32"), ("non-pred", "cartpole-balance-non-pred-fp32")):
+        key = ("cartpole-swingup", f"transfer[frozen {method} from cartpole-balance]", encoder)
+        if key in sources:
+            assert pooled_source(sources[key]) == f"100K env steps of cartpole-balance ({method}, float32), frozen"
+    assert pooled_source(sources[("walker-run", "transfer[frozen cody from walker-walk]", "walker-walk-cody")]) == \
         f"{steps['walker-walk-cody']}K env steps of walker-walk (cody, bfloat16), frozen"
-    assert set(sources[("cartpole-swingup", "pixel-sac")]) == {"none"}
+    assert set(sources[("cartpole-swingup", "pixel-sac", "")]) == {"none"}
 
 
 def test_a_source_committed_apart_from_its_arm_is_found_by_its_digest(tmp_path):
