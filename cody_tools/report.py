@@ -33,6 +33,7 @@ PAPER_RANGE = (0, 1000)
 LINE_STYLES = {"scratch": "-", "frozen": "--", "finetuned": "-."}
 # markers that tell apart arms of one colour and line style (one method in several settings)
 VARIANT_MARKERS = ("o", "s", "^", "D", "v", "P")
+LEGEND_LINE_IN = 0.17  # curves: inches of figure height per legend entry (the legend sits below the axes)
 
 
 @dataclass
@@ -430,9 +431,10 @@ def curves_figure(runs: list[Run], task: str, paper_range: bool = False):
     it with fewer than 5 seeds, else a 95% t band; one palette colour per method (a transfer arm
     takes its source method's, dashed frozen, dash-dotted finetuned), and a marker per arm where
     several share a colour and style (``_variant_markers``)."""
-    fig = new_figure(7, 4.5)
-    ax = fig.add_subplot()
     by_method = {k[1]: g for k, g in _groups([r for r in runs if r.task == task]).items()}
+    # the legend goes below the axes, one line per arm, so that it never hides a curve
+    fig = new_figure(7, 4.5 + LEGEND_LINE_IN * len(by_method))
+    ax = fig.add_subplot()
     markers = _variant_markers(by_method)
     counts = []
     for index, (method, group) in enumerate(by_method.items()):
@@ -454,7 +456,7 @@ def curves_figure(runs: list[Run], task: str, paper_range: bool = False):
     if paper_range:
         ax.set_ylim(*PAPER_RANGE)
     ax.set_title(f"{task}: {_spread_title(counts)}", fontsize=10)
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(0, -0.12), borderaxespad=0, frameon=False)
     fig.tight_layout()
     return fig
 

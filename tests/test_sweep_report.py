@@ -610,6 +610,25 @@ def test_curves_tell_apart_arms_of_one_method_in_two_settings(tmp_path):
     assert by_label["pixel-sac (n=1)"].get_marker() in ("None", None, "")  # its colour is its own
 
 
+def test_curves_legend_sits_below_the_axes_and_the_figure_grows_with_it(tmp_path):
+    """Long arm labels (a transfer arm's source and settings) must not hide the curves."""
+    from cody_tools.report import curves_figure, find_runs
+
+    root = tmp_path / "runs"
+    for i, method in enumerate(("cody", "pixel-sac", "rad")):
+        write_run(root, "cartpole-swingup", method, 1, [(0, 20), (100, 900 - 100 * i)])
+    few = curves_figure(find_runs(root), "cartpole-swingup")
+    write_run(root, "cartpole-swingup", "curl", 1, [(0, 20), (100, 950)])
+    write_run(root, "cartpole-swingup", "non-pred", 1, [(0, 20), (100, 950)])
+    more = curves_figure(find_runs(root), "cartpole-swingup")
+    assert more.get_figheight() > few.get_figheight() and more.get_figwidth() == few.get_figwidth()
+    renderer = more.canvas.get_renderer()
+    ax = more.axes[0]
+    legend, axes = ax.get_legend().get_window_extent(renderer), ax.get_window_extent(renderer)
+    assert len(ax.get_legend().get_texts()) == 5
+    assert legend.y1 < axes.y0 and legend.y0 >= 0   # wholly below the axes, inside the figure
+
+
 def test_probability_of_improvement_interval_ignores_and_keeps_the_global_rng():
     """rliable's two-arm bootstrap draws from numpy's global RNG: the interval must not depend on
     what ran before (a flaky shipped table did), and the caller's global state must be kept."""
