@@ -15,6 +15,7 @@ seeds=${*:-1 2 3}
 cd "${CAMPAIGN:-/work/campaign}" || exit 2
 [ -f "$source/encoder.pt" ] || { echo "no encoder.pt in $source"; exit 2; }
 end=$(date -d "$stop_at" +%s) || exit 2
+[ "$end" -gt "$(date +%s)" ] || end=$(( end + 86400 ))   # a time past today: tomorrow's (after midnight)
 # a seed is done when its last evaluation is at its budget (transfer.json is written at the start)
 done_at() {
   local run=runs/transfer-$arm/seed$1/transfer

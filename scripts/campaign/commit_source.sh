@@ -1,0 +1,21 @@
+#!/bin/bash
+# Copy a finished source's six files (encoder.pt, policy.pt, config.json, run_info.json, eval.csv,
+# train.csv) into the checkout's checkpoints/campaign/cartpole-balance-METHOD-fp32/ and commit;
+# shipping it as checkpoints/<name>/ is a step of its own (docs/results/campaign.md).
+#
+# usage: commit_source.sh METHOD   (from the checkout's root; CAMPAIGN holds runs/)
+set -eu
+[ $# -eq 1 ] || { sed -n 6p "$0"; exit 2; }
+name=cartpole-balance-$1-fp32
+run=${CAMPAIGN:-/work/campaign}/runs/$name
+dst=checkpoints/campaign/$name
+[ -f "$run/eval.csv" ] || { echo "$run: no eval.csv"; exit 1; }
+last=$(tail -n 1 "$run/eval.csv" | cut -d, -f1)
+budget=$(python3 -c "import json,sys; print(json.load(open(sys.argv[1]))['steps'])" "$run/config.json")
+[ "$last" = "$budget" ] || { echo "$run: last evaluation at step $last, not $budget"; exit 1; }
+mkdir -p "$dst"
+for f in encoder.pt policy.pt config.json run_info.json eval.csv train.csv; do cp "$run/$f" "$dst/"; done
+git add "$dst"
+ret=$(tail -n 1 "$run/eval.csv" | cut -d, -f2)
+git commit -q -m "#41: the float32 $1 source (cartpole-balance, --preset cpu, seed 1), $budget env steps (last evaluation ${ret%%.*})" -- "$dst"
+git log --oneline -1
