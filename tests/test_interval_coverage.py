@@ -44,7 +44,8 @@ def test_the_simulation_finds_what_is_known():
 # differences. The MLP's oracle errors (near 0, a long right tail) are the one shortfall.
 DOCUMENTED = {"random-actions": ("ridge", {"level": REQUIRED, "reference": REQUIRED, "paired": REQUIRED}),
               "random-actions-mlp": ("mlp", {"level": REQUIRED, "reference": 0.92, "paired": REQUIRED}),
-              "cody-policy": ("mlp", {"level": REQUIRED, "reference": REQUIRED, "paired": REQUIRED})}
+              "cody-policy": ("mlp", {"level": REQUIRED, "reference": REQUIRED, "paired": REQUIRED}),
+              "cody-vs-non-pred-fp32": ("mlp", {"level": REQUIRED, "reference": 0.92, "paired": REQUIRED})}
 
 
 def _sets(folder: str):
