@@ -45,7 +45,8 @@ def test_the_simulation_finds_what_is_known():
 DOCUMENTED = {"random-actions": ("ridge", {"level": REQUIRED, "reference": REQUIRED, "paired": REQUIRED}),
               "random-actions-mlp": ("mlp", {"level": REQUIRED, "reference": 0.92, "paired": REQUIRED}),
               "cody-policy": ("mlp", {"level": REQUIRED, "reference": REQUIRED, "paired": REQUIRED}),
-              "cody-vs-non-pred-fp32": ("mlp", {"level": REQUIRED, "reference": 0.92, "paired": REQUIRED})}
+              "cody-vs-non-pred-fp32": ("mlp", {"level": REQUIRED, "reference": 0.92, "paired": REQUIRED}),
+              "five-sources": ("mlp", {"level": REQUIRED, "reference": 0.92, "paired": REQUIRED})}
 
 
 def _sets(folder: str):
