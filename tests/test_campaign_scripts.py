@@ -12,11 +12,12 @@ from pathlib import Path
 import pytest
 
 SCRIPTS = Path(__file__).resolve().parent.parent / "scripts" / "campaign"
+GIT_ENV = {"GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t", "GIT_COMMITTER_NAME": "t", "GIT_COMMITTER_EMAIL": "t@t"}
 STAND_IN = '#!/bin/bash\necho "$OMP_NUM_THREADS $*" >> "$(dirname "$0")/calls.txt"\nexit ${CODY_RC:-0}\n'
 
 
 def _run(script: str, *args: str, cwd: Path, campaign: Path, **env: str) -> subprocess.CompletedProcess:
-    full = {**os.environ, "CAMPAIGN": str(campaign), **env}
+    full = {**os.environ, **GIT_ENV, "CAMPAIGN": str(campaign), **env}
     return subprocess.run(["bash", str(SCRIPTS / script), *args], cwd=cwd, env=full, capture_output=True,
                           text=True, timeout=60)
 
@@ -98,9 +99,8 @@ def test_frozen_arms_skips_finished_seeds_and_stops_after_a_time_limit_exit(camp
 
 
 def _git(repo: Path, *args: str) -> str:
-    env = {**os.environ, "GIT_AUTHOR_NAME": "t", "GIT_AUTHOR_EMAIL": "t@t", "GIT_COMMITTER_NAME": "t",
-           "GIT_COMMITTER_EMAIL": "t@t"}
-    return subprocess.run(["git", *args], cwd=repo, env=env, check=True, capture_output=True, text=True).stdout
+    return subprocess.run(["git", *args], cwd=repo, env={**os.environ, **GIT_ENV}, check=True, capture_output=True,
+                          text=True).stdout
 
 
 @pytest.fixture
@@ -120,8 +120,7 @@ def test_commit_arm_refuses_an_unfinished_seed_and_commits_a_finished_one(campai
     assert not (checkout / "docs").exists()
 
     _fake_run(run / "seed2" / "transfer", steps=100_000, last=100_000)
-    out = _run("commit_arm.sh", "curl-fp32", "2", cwd=checkout, campaign=campaign, GIT_AUTHOR_NAME="t",
-               GIT_AUTHOR_EMAIL="t@t", GIT_COMMITTER_NAME="t", GIT_COMMITTER_EMAIL="t@t")
+    out = _run("commit_arm.sh", "curl-fp32", "2", cwd=checkout, campaign=campaign)
     assert out.returncode == 0, out.stdout + out.stderr
     files = _git(checkout, "show", "--name-only", "--format=%s", "HEAD").split()
     assert "docs/results/transfer-cartpole/frozen-curl-fp32/seed2/transfer/eval.csv" in files
@@ -131,8 +130,7 @@ def test_commit_arm_refuses_an_unfinished_seed_and_commits_a_finished_one(campai
 
 def test_commit_source_copies_the_checkpoints_too(campaign, checkout):
     _fake_run(campaign / "runs" / "cartpole-balance-curl-fp32", steps=100_000, last=100_000)
-    out = _run("commit_source.sh", "curl", cwd=checkout, campaign=campaign, GIT_AUTHOR_NAME="t",
-               GIT_AUTHOR_EMAIL="t@t", GIT_COMMITTER_NAME="t", GIT_COMMITTER_EMAIL="t@t")
+    out = _run("commit_source.sh", "curl", cwd=checkout, campaign=campaign)
     assert out.returncode == 0, out.stdout + out.stderr
     files = set(_git(checkout, "show", "--name-only", "--format=", "HEAD").split())
     names = ("encoder.pt", "policy.pt", "config.json", "run_info.json", "eval.csv", "train.csv")

@@ -526,8 +526,7 @@ def test_shipped_transfer_sources():
     # the campaign's float32 arms recorded the campaign clone's path; found by digest as well
     for method, encoder in (("cody", "cartpole-balance-cody-fp32"), ("non-pred", "cartpole-balance-non-pred-fp32")):
         key = ("cartpole-swingup", f"transfer[frozen {method} from cartpole-balance]", encoder)
-        if key in sources:
-            assert pooled_source(sources[key]) == f"100K env steps of cartpole-balance ({method}, float32), frozen"
+        assert pooled_source(sources[key]) == f"100K env steps of cartpole-balance ({method}, float32), frozen"
     assert pooled_source(sources[("walker-run", "transfer[frozen cody from walker-walk]", "walker-walk-cody")]) == \
         f"{steps['walker-walk-cody']}K env steps of walker-walk (cody, bfloat16), frozen"
     assert set(sources[("cartpole-swingup", "pixel-sac", "")]) == {"none"}

@@ -4,17 +4,16 @@
 #
 # usage: commit_arm.sh ARM SEED   (from the checkout's root; CAMPAIGN holds runs/)
 set -eu
+. "$(dirname "$0")/lib.sh"
 [ $# -eq 2 ] || { sed -n 5p "$0"; exit 2; }
 arm=$1; s=$2
 run=${CAMPAIGN:-/work/campaign}/runs/transfer-$arm/seed$s
 dst=docs/results/transfer-cartpole/frozen-$arm/seed$s
 [ -f "$run/transfer/eval.csv" ] || { echo "$run: no transfer/eval.csv"; exit 1; }
-last=$(tail -n 1 "$run/transfer/eval.csv" | cut -d, -f1)
-budget=$(python3 -c "import json,sys; print(json.load(open(sys.argv[1]))['steps'])" "$run/transfer/config.json")
-[ "$last" = "$budget" ] || { echo "$run: last evaluation at step $last, not $budget"; exit 1; }
+finished "$run/transfer" || { echo "$run: last evaluation at step $(last_step "$run/transfer"), not $(budget "$run/transfer")"; exit 1; }
 mkdir -p "$dst/transfer"
 for f in config.json run_info.json train.csv eval.csv source.json; do cp "$run/transfer/$f" "$dst/transfer/"; done
 git add "$dst"
 ret=$(tail -n 1 "$run/transfer/eval.csv" | cut -d, -f2)
-git commit -q -m "#41: frozen $arm -> cartpole-swingup, seed $s, $budget env steps (last evaluation ${ret%%.*})" -- "$dst"
+git commit -q -m "#41: frozen $arm -> cartpole-swingup, seed $s, $(budget "$run/transfer") env steps (last evaluation ${ret%%.*})" -- "$dst"
 git log --oneline -1

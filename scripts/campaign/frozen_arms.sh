@@ -9,21 +9,16 @@
 #   STOP_AT  a clock time for date -d (e.g. 22:05), at least 20 min before the slot ends
 #   SEED     default: 1 2 3
 set -u
+. "$(dirname "$0")/lib.sh"
 [ $# -ge 3 ] || { sed -n 6,10p "$0"; exit 2; }
 arm=$1; source=$2; stop_at=$3; shift 3
 seeds=${*:-1 2 3}
 cd "${CAMPAIGN:-/work/campaign}" || exit 2
 [ -f "$source/encoder.pt" ] || { echo "no encoder.pt in $source"; exit 2; }
-end=$(date -d "$stop_at" +%s) || exit 2
-[ "$end" -gt "$(date +%s)" ] || end=$(( end + 86400 ))   # a time past today: tomorrow's (after midnight)
-# a seed is done when its last evaluation is at its budget (transfer.json is written at the start)
-done_at() {
-  local run=runs/transfer-$arm/seed$1/transfer
-  [ -f "$run/eval.csv" ] && [ "$(tail -n 1 "$run/eval.csv" | cut -d, -f1)" = \
-    "$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["steps"])' "$run/config.json")" ]
-}
+end=$(stop_time "$stop_at") || exit 2
 for s in $seeds; do
-  if done_at "$s"; then echo "seed $s: done already"; continue; fi
+  # a seed is done when its last evaluation is at its budget (transfer.json is written at the start)
+  if finished "runs/transfer-$arm/seed$s/transfer"; then echo "seed $s: done already"; continue; fi
   left=$(( end - $(date +%s) ))
   if [ "$left" -le 300 ]; then echo "seed $s: less than 5 min left, not started"; break; fi
   echo "== $(date -u +%H:%M:%S) seed $s, --time-limit ${left}s"

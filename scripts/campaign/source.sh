@@ -8,18 +8,15 @@
 #   STOP_AT  a clock time for date -d (e.g. 23:35), at least 20 min before the slot ends
 #   THREADS  torch's threads, default 1 (2 where the run has the machine to itself)
 set -u
+. "$(dirname "$0")/lib.sh"
 [ $# -ge 2 ] || { sed -n 6,9p "$0"; exit 2; }
 method=$1; stop_at=$2; threads=${3:-1}
 cd "${CAMPAIGN:-/work/campaign}" || exit 2
 run=runs/cartpole-balance-$method-fp32
-end=$(date -d "$stop_at" +%s) || exit 2
-[ "$end" -gt "$(date +%s)" ] || end=$(( end + 86400 ))   # a time past today: tomorrow's (after midnight)
+end=$(stop_time "$stop_at") || exit 2
 left=$(( end - $(date +%s) ))
 [ "$left" -gt 300 ] || { echo "less than 5 min left to $stop_at, not started"; exit 1; }
-if [ -f "$run/eval.csv" ] && [ "$(tail -n 1 "$run/eval.csv" | cut -d, -f1)" = \
-    "$(python3 -c 'import json,sys; print(json.load(open(sys.argv[1]))["steps"])' "$run/config.json")" ]; then
-  echo "$run: done already"; exit 0
-fi
+if finished "$run"; then echo "$run: done already"; exit 0; fi
 if [ -f "$run/snapshot.pt" ]; then
   what=(--run-dir "$run" --resume)
 else
