@@ -31,7 +31,8 @@ from shipped_reference import load_reference, outputs
 
 ROOT = Path(__file__).resolve().parent.parent / "checkpoints"
 SHIPPED = {"cartpole-balance-cody": "cody", "cartpole-balance-pixel-sac": "pixel-sac",
-           "cartpole-balance-rad": "rad", "walker-walk-cody": "cody", "cartpole-balance-non-pred": "non-pred"}
+           "cartpole-balance-rad": "rad", "walker-walk-cody": "cody", "cartpole-balance-non-pred": "non-pred",
+           "cartpole-balance-sac-ae": "sac-ae"}
 FILES = ("encoder.pt", "policy.pt", "config.json", "run_info.json", "eval.csv", "train.csv")
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -94,19 +95,25 @@ def test_shipped_checkpoints_are_what_their_names_say():
     assert rad["method"] == "rad" and "relabelled" in rad  # 0.1's augmented pixel-sac, renamed
 
 
-def test_shipped_non_pred_has_the_shipped_codys_config_but_its_method_and_precision():
-    """#41: the ablation is trained as the CoDy it is compared with, in every field that existed then."""
+# #41's sources, float32 on the AVX2 machine: each is trained as the shipped CoDy it is compared with
+CAMPAIGN_SOURCES = ("cartpole-balance-non-pred", "cartpole-balance-sac-ae")
+
+
+@pytest.mark.parametrize("name", CAMPAIGN_SOURCES)
+def test_campaign_source_has_the_shipped_codys_config_but_its_method_and_precision(name):
+    """#41: a source is trained as the shipped CoDy, in every field that existed then."""
     cody = json.loads((ROOT / "cartpole-balance-cody" / "config.json").read_text())
-    non_pred = json.loads((ROOT / "cartpole-balance-non-pred" / "config.json").read_text())
+    source = json.loads((ROOT / name / "config.json").read_text())
     cody["aux_lr"] = cody.pop("encoder_lr")  # renamed since, same meaning
-    differ = {k for k in cody if cody[k] != non_pred.get(k)}
+    differ = {k for k in cody if cody[k] != source.get(k)}
     assert differ == {"method", "amp"}, differ
-    assert (non_pred["method"], non_pred["amp"], cody["amp"]) == ("non-pred", False, True)
+    assert (source["method"], source["amp"], cody["amp"]) == (SHIPPED[name], False, True)
     # the fields added since hold values that train as before: `augment` (extra shifts for a method
-    # that does not shift; non-pred shifts anyway), no videos; the decoder's are unused by non-pred
-    added = set(non_pred) - set(cody)
+    # that does not shift; these shift anyway or not at all by their method), no videos; the
+    # decoder's settings are read by sac-ae only
+    added = set(source) - set(cody)
     assert added == {"augment", "video_every", "decoder_lr", "decoder_latent_lambda", "decoder_weight_lambda"}, added
-    assert (non_pred["augment"], non_pred["video_every"]) == (False, -1)
+    assert (source["augment"], source["video_every"]) == (False, -1)
 
 
 @pytest.mark.parametrize("name", SHIPPED)
