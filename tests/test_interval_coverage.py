@@ -46,7 +46,8 @@ DOCUMENTED = {"random-actions": ("ridge", {"level": REQUIRED, "reference": REQUI
               "random-actions-mlp": ("mlp", {"level": REQUIRED, "reference": 0.92, "paired": REQUIRED}),
               "cody-policy": ("mlp", {"level": REQUIRED, "reference": REQUIRED, "paired": REQUIRED}),
               "cody-vs-non-pred-fp32": ("mlp", {"level": REQUIRED, "reference": 0.92, "paired": REQUIRED}),
-              "five-sources": ("mlp", {"level": REQUIRED, "reference": 0.92, "paired": REQUIRED})}
+              "five-sources": ("mlp", {"level": REQUIRED, "reference": 0.92, "paired": REQUIRED}),
+              "six-sources": ("mlp", {"level": REQUIRED, "reference": 0.92, "paired": REQUIRED})}
 
 
 def _sets(folder: str):
