@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 
 import numpy as np
 import pytest
@@ -58,7 +59,8 @@ def test_points_join_by_digest_and_take_the_longest_history():
     corr = {c.measure: c for c in conjecture.correlations(pts)}
     assert corr["history gain"].n == 2 and corr["history gain"].rho is None
     md = conjecture.markdown(pts, list(corr.values()), "100K")
-    assert "| src-cody | cody | 3 | 800" in md and "only a perfect ranking" in md
+    # two points have no ranking to test: the note counts no orderings
+    assert "| src-cody | cody | 3 | 800" in md and "says nothing about why" in md and "orderings" not in md
 
 
 def test_report_writes_the_conjecture_for_frozen_sources(tmp_path):
@@ -134,3 +136,29 @@ def test_report_joins_two_external_encoders_of_one_folder_by_their_digests(tmp_p
 def _write(path, data):
     path.write_text(json.dumps(data))
     return path
+
+
+@pytest.mark.parametrize("n", [3, 4, 5, 6, 7])
+def test_what_n_points_allow_is_counted_over_every_ordering(n):
+    """The note under the table says what n encoders can show; re-computed with the rank-difference
+    formula of Spearman's rho over every ordering of n untied ranks."""
+    rhos = [abs(1 - 6 * sum((i - j) ** 2 for i, j in enumerate(p)) / (n * (n * n - 1)))
+            for p in itertools.permutations(range(n))]
+    share = {r: np.mean([x >= r - 1e-9 for x in rhos]) for r in set(round(x, 9) for x in rhos)}
+    reach = [r for r, s in share.items() if s <= 0.05]
+    rho, p = conjecture.smallest_significant_rho(n)
+    if reach:
+        assert rho == pytest.approx(min(reach)) and p == pytest.approx(share[min(reach)])
+    else:
+        assert rho == pytest.approx(1.0) and p == pytest.approx(2 / math.factorial(n)) and p > 0.05
+    note = conjecture.sample_size_note(n)
+    assert f"With n = {n} there are {math.factorial(n)} orderings" in note
+    assert ("none reaches" in note) == (not reach)
+
+
+def test_the_note_speaks_of_the_tables_n():
+    pts = [conjecture.Point(f"e{i}", "cody", 3, conjecture.Estimate(100.0 * i, None, None),
+                            {"next_state_error": conjecture.Estimate(float(-i), None, None)}) for i in range(6)]
+    corr = conjecture.correlations(pts)
+    md = conjecture.markdown(pts, corr, "100K")
+    assert "With n = 6 there are 720 orderings" in md and "n = 5" not in md

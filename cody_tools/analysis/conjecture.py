@@ -13,6 +13,7 @@ from __future__ import annotations
 import csv
 import io
 import itertools
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -157,10 +158,39 @@ NOTES = (
     "markov` on the source task, value [95% interval over episodes] (docs/metrics.md: next-state "
     "error, explained and history gain as the trimmed means over episodes that markov.json names); history "
     "gain and self CMI at the longest history. rho: Spearman's rank correlation of the measure "
-    "with the transfer IQM over the n encoders, p: its exact two-sided permutation p-value. With "
-    "n = 5 there are 120 orderings: only a perfect ranking (rho = +-1) reaches p = 0.017, "
-    "rho = +-0.9 gives p = 0.083, and a correlation says nothing about why (the encoders differ "
-    "in method and in source budget at once).")
+    "with the transfer IQM over the n encoders, p: its exact two-sided permutation p-value. ")
+WHY = "A correlation says nothing about why (the encoders differ in method and in source budget at once)."
+
+
+def smallest_significant_rho(n: int, level: float = 0.05) -> tuple[float, float]:
+    """For ``n`` untied points: the smallest |rho| whose exact permutation p is at most ``level``,
+    and that p; the perfect ranking's |rho| (1) and p (2 / n!) when none reaches ``level``."""
+    base = np.arange(n, dtype=np.float64)
+    rhos = np.abs([np.corrcoef(base, np.asarray(p, dtype=np.float64))[0, 1]
+                   for p in itertools.permutations(range(n))]).round(12)
+    values = np.unique(rhos)
+    p_of = {v: float(np.mean(rhos >= v)) for v in values}
+    ok = [v for v in values if p_of[v] <= level]
+    best = min(ok) if ok else float(values.max())
+    return float(best), p_of[best]
+
+
+def sample_size_note(n: int) -> str:
+    """What n points allow: how many orderings, the perfect ranking's p, the least rho at 5%."""
+    if n < 3:
+        return WHY
+    if n > MAX_EXACT:
+        return f"With n = {n} the p-value is estimated from 20,000 random orderings. " + WHY
+    perfect = 2 / math.factorial(n)
+    rho, p = smallest_significant_rho(n)
+    if p > 0.05:
+        reach = f"none reaches p < 0.05, a perfect ranking (rho = +-1) gives p = {perfect:.3g}"
+    elif rho >= 1 - 1e-9:
+        reach = f"only a perfect ranking (rho = +-1) reaches p < 0.05, at p = {perfect:.3g}"
+    else:
+        reach = (f"a perfect ranking gives p = {perfect:.2g}, and |rho| of at least {rho:.2f} is "
+                 f"needed for p < 0.05 (p = {p:.3f})")
+    return f"With n = {n} there are {math.factorial(n)} orderings: {reach}. " + WHY
 
 
 def markdown(pts: list[Point], corr: list[Correlation], step_text: str) -> str:
@@ -178,7 +208,8 @@ def markdown(pts: list[Point], corr: list[Correlation], step_text: str) -> str:
         rho = "-" if c.rho is None else f"{c.rho:+.2f}"
         p = "-" if c.p is None else f"{c.p:.3f}"
         lines.append(f"| {c.measure} | {good[c.measure]} | {c.n} | {rho} | {p} |")
-    return "\n".join(lines + ["", NOTES])
+    n = max((c.n for c in corr), default=0)
+    return "\n".join(lines + ["", NOTES + sample_size_note(n)])
 
 
 def to_csv(pts: list[Point]) -> str:
