@@ -11,6 +11,7 @@ orderings, so with five points a p below 0.05 needs a perfect ranking (rho = +-1
 from __future__ import annotations
 
 import csv
+import functools
 import io
 import itertools
 import math
@@ -30,6 +31,7 @@ MEASURES: tuple[tuple[str, str, str], ...] = (
     ("r2_both", "state probe R2", "high"),
 )
 MAX_EXACT = 8   # up to this many points the permutation p-value enumerates every ordering
+RANDOM_ORDERINGS = 20_000   # above it, the p-value's share is taken over this many random orderings
 
 
 @dataclass
@@ -76,18 +78,24 @@ def spearman(x: list[float], y: list[float]) -> tuple[float | None, float | None
     from scipy.stats import rankdata
 
     ra, rb = rankdata(a), rankdata(b)   # ties get their mean rank
+    rho = float(np.corrcoef(ra, rb)[0, 1])
+    return rho, _share_at_least(null_rhos(ra, rb), rho)
 
-    def rho_of(r: np.ndarray) -> float:
-        return float(np.corrcoef(ra, r)[0, 1])
 
-    rho = rho_of(rb)
-    if len(a) <= MAX_EXACT:
-        perms = [rho_of(rb[list(p)]) for p in itertools.permutations(range(len(b)))]
+def null_rhos(ra: np.ndarray, rb: np.ndarray) -> np.ndarray:
+    """rho of ranks ``ra`` against each ordering of ranks ``rb``: every ordering up to
+    ``MAX_EXACT`` points, ``RANDOM_ORDERINGS`` random ones (seeded) above."""
+    if len(rb) <= MAX_EXACT:
+        orderings = (rb[list(p)] for p in itertools.permutations(range(len(rb))))
     else:
         rng = np.random.default_rng(0)
-        perms = [rho_of(rng.permutation(rb)) for _ in range(20_000)]
-    p = float(np.mean(np.abs(perms) >= abs(rho) - 1e-12))
-    return rho, p
+        orderings = (rng.permutation(rb) for _ in range(RANDOM_ORDERINGS))
+    return np.array([np.corrcoef(ra, r)[0, 1] for r in orderings])
+
+
+def _share_at_least(null: np.ndarray, rho: float) -> float:
+    """The two-sided permutation p: the share of the null's |rho| at least |rho|."""
+    return float(np.mean(np.abs(null) >= abs(rho) - 1e-12))
 
 
 def _metric(metrics: dict, key: str) -> Estimate | None:
@@ -162,16 +170,14 @@ NOTES = (
 WHY = "A correlation says nothing about why (the encoders differ in method and in source budget at once)."
 
 
+@functools.cache
 def smallest_significant_rho(n: int, level: float = 0.05) -> tuple[float, float]:
     """For ``n`` untied points: the smallest |rho| whose exact permutation p is at most ``level``,
     and that p; the perfect ranking's |rho| (1) and p (2 / n!) when none reaches ``level``."""
-    base = np.arange(n, dtype=np.float64)
-    rhos = np.abs([np.corrcoef(base, np.asarray(p, dtype=np.float64))[0, 1]
-                   for p in itertools.permutations(range(n))]).round(12)
-    values = np.unique(rhos)
-    p_of = {v: float(np.mean(rhos >= v)) for v in values}
-    ok = [v for v in values if p_of[v] <= level]
-    best = min(ok) if ok else float(values.max())
+    ranks = np.arange(n, dtype=np.float64)
+    null = null_rhos(ranks, ranks)
+    p_of = {v: _share_at_least(null, v) for v in np.unique(np.abs(null).round(12))}
+    best = min((v for v, p in p_of.items() if p <= level), default=max(p_of))
     return float(best), p_of[best]
 
 
@@ -180,7 +186,7 @@ def sample_size_note(n: int) -> str:
     if n < 3:
         return WHY
     if n > MAX_EXACT:
-        return f"With n = {n} the p-value is estimated from 20,000 random orderings. " + WHY
+        return f"With n = {n} the p-value is estimated from {RANDOM_ORDERINGS:,} random orderings. " + WHY
     perfect = 2 / math.factorial(n)
     rho, p = smallest_significant_rho(n)
     if p > 0.05:
