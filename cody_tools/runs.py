@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from .errors import RunLockedError, UsageError
-from .fileio import atomic_write_text, discard_partial_writes, read_json_object, recover_files
+from .fileio import JOURNAL_SUFFIX, atomic_write_text, discard_partial_writes, read_json_object, recover_files
 
 ROOT = Path("checkpoints")
 CONFIG, RUN_INFO, TRAIN_CSV, EVAL_CSV = "config.json", "run_info.json", "train.csv", "eval.csv"
@@ -305,8 +305,24 @@ def check_flags(resume: bool, force: bool) -> None:
         raise UsageError("--resume and --force exclude each other")
 
 
+def check_resumable(folder: Path) -> None:
+    """Refuse a resume of ``folder`` that has no snapshot, reading only: no file is completed
+    or removed, so it is safe while another process writes the folder (``prepare``, under the
+    writer's lock, completes an interrupted write first).
+
+    Raises:
+        UsageError: neither a snapshot nor a stopped write that may complete one.
+    """
+    if (folder / SNAPSHOT).is_file() or any(folder.glob(f".*{JOURNAL_SUFFIX}")):
+        return
+    raise UsageError(f"cannot resume: {folder / SNAPSHOT} does not exist")
+
+
 def prepare(folder: Path, resume: bool, force: bool) -> None:
     """Apply the run-folder rules: never overwrite without ``force``; resuming needs a snapshot.
+
+    Call it while holding the folder's ``writer_lock``: with ``resume`` it completes or removes
+    the files of an interrupted write, which would break a live writer's.
 
     Raises:
         UsageError: both flags, resume without a snapshot, or an existing folder without force.

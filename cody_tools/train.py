@@ -582,5 +582,7 @@ def run_train(cmd: TrainCommand) -> TrainResult:
     named = {k: given.get(k, getattr(TrainConfig(), k)) for k in ("task", "method", "seed")}
     folder = Path(cmd.run_dir) if cmd.run_dir else runs.run_dir(get_task(named["task"]).name, named["method"],
                                                                 named["seed"])
-    runs.prepare(folder, resume=True, force=cmd.force)  # a snapshot to resume from
+    # a snapshot to resume from, checked without touching the folder: it may have a live writer,
+    # whose lock train() takes before anything is completed or removed
+    runs.check_resumable(folder)
     return train(resume_config(folder, given), folder, resume=True, stop=stop)

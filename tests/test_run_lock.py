@@ -16,6 +16,9 @@ import pytest
 
 from cody_tools import UsageError, runs, train
 from cody_tools.errors import RunLockedError
+from cody_tools.fileio import JOURNAL_SUFFIX, TMP_SUFFIX
+from cody_tools.train import run_train
+from cody_tools.train_command import TrainCommand
 from cody_tools.transfer import TransferConfig, run_transfer
 from helpers import tiny_config
 
@@ -95,6 +98,40 @@ def test_a_refused_run_leaves_no_folder_behind(tmp_path):
     assert not (tmp_path / "missing").exists()
 
 
+def test_a_resume_refused_by_the_lock_touches_none_of_the_writers_files(tmp_path):
+    """`cody train --resume` beside a live writer changes nothing before the lock refuses it. It
+    once completed the writer's journalled renames and removed its temporaries first (outside the
+    lock), so the writer's own rename then failed and it crashed, freeing the lock for the resume."""
+    folder = tmp_path / "run"
+    folder.mkdir()
+    runs.write_json(folder, runs.CONFIG, tiny_config(steps=80).to_dict())
+    (folder / runs.SNAPSHOT).write_bytes(b"the writer's last snapshot")
+    (folder / f".{runs.SNAPSHOT}.a1{TMP_SUFFIX}").write_bytes(b"a snapshot being written")
+    (folder / f".{runs.ENCODER}.b2{TMP_SUFFIX}").write_bytes(b"an encoder written, its rename to come")
+    journal = {"renames": [[f".{runs.ENCODER}.b2{TMP_SUFFIX}", runs.ENCODER]]}
+    (folder / f".{runs.ENCODER}{JOURNAL_SUFFIX}").write_text(json.dumps(journal))
+    proc = holder(folder)
+    try:
+        before = {p.name: p.read_bytes() for p in folder.iterdir()}
+        with pytest.raises(RunLockedError, match=f"being written by another process \\(pid {proc.pid}"):
+            run_train(TrainCommand(resume=True, run_dir=str(folder)))
+        assert {p.name: p.read_bytes() for p in folder.iterdir()} == before
+    finally:
+        kill9(proc)
+
+
+def test_a_resume_without_a_snapshot_is_refused_before_the_lock(tmp_path):
+    """No snapshot and no stopped write to complete one: refused at once, the folder as it was."""
+    folder = tmp_path / "run"
+    folder.mkdir()
+    runs.write_json(folder, runs.CONFIG, tiny_config(steps=80).to_dict())
+    with pytest.raises(UsageError, match=f"cannot resume: {folder / runs.SNAPSHOT} does not exist"):
+        run_train(TrainCommand(resume=True, run_dir=str(folder)))
+    assert sorted(p.name for p in folder.iterdir()) == [runs.CONFIG]
+    (folder / f".{runs.ENCODER}{JOURNAL_SUFFIX}").write_text("{}")  # a stopped write: the locked prepare decides
+    runs.check_resumable(folder)
+
+
 def _rows(path: Path) -> list[int]:
     with path.open(newline="") as f:
         return [int(r["step"]) for r in csv.DictReader(f)]
@@ -124,7 +161,9 @@ def test_two_cody_train_processes_then_kill_9_and_resume(tmp_path):
         second = subprocess.run(cody + tiny + ["--steps", "160", "--resume"], cwd=ROOT, env=env,
                                 capture_output=True, text=True, timeout=240)
         lines = second.stderr.strip().splitlines()
-        assert second.returncode == 2 and len(lines) == 1, second.stderr
+        assert second.returncode == 2 and len(lines) == 1, (
+            f"the second run was not refused (exit {second.returncode}): {second.stderr[-1000:]}\n"
+            f"the first, exit {first.poll()}, said: {first_log.read_text()[-2000:]}")
         assert f"run folder {run} is being written by another process (pid {first.pid}" in lines[0]
         assert first.poll() is None and (run / runs.SNAPSHOT).exists()
     finally:
