@@ -32,7 +32,7 @@ from shipped_reference import load_reference, outputs
 ROOT = Path(__file__).resolve().parent.parent / "checkpoints"
 SHIPPED = {"cartpole-balance-cody": "cody", "cartpole-balance-pixel-sac": "pixel-sac",
            "cartpole-balance-rad": "rad", "walker-walk-cody": "cody", "cartpole-balance-non-pred": "non-pred",
-           "cartpole-balance-sac-ae": "sac-ae"}
+           "cartpole-balance-sac-ae": "sac-ae", "cartpole-balance-curl": "curl"}
 FILES = ("encoder.pt", "policy.pt", "config.json", "run_info.json", "eval.csv", "train.csv")
 pytestmark = pytest.mark.usefixtures("one_thread")
 
@@ -96,7 +96,7 @@ def test_shipped_checkpoints_are_what_their_names_say():
 
 
 # #41's sources, float32 on the AVX2 machine: each is trained as the shipped CoDy it is compared with
-CAMPAIGN_SOURCES = ("cartpole-balance-non-pred", "cartpole-balance-sac-ae")
+CAMPAIGN_SOURCES = ("cartpole-balance-non-pred", "cartpole-balance-sac-ae", "cartpole-balance-curl")
 
 
 @pytest.mark.parametrize("name", CAMPAIGN_SOURCES)
