@@ -47,7 +47,8 @@ DOCUMENTED = {"random-actions": ("ridge", {"level": REQUIRED, "reference": REQUI
               "cody-policy": ("mlp", {"level": REQUIRED, "reference": REQUIRED, "paired": REQUIRED}),
               "cody-vs-non-pred-fp32": ("mlp", {"level": REQUIRED, "reference": 0.92, "paired": REQUIRED}),
               "five-sources": ("mlp", {"level": REQUIRED, "reference": 0.92, "paired": REQUIRED}),
-              "six-sources": ("mlp", {"level": REQUIRED, "reference": 0.92, "paired": REQUIRED})}
+              "six-sources": ("mlp", {"level": REQUIRED, "reference": 0.92, "paired": REQUIRED}),
+              "seven-sources": ("mlp", {"level": REQUIRED, "reference": 0.92, "paired": REQUIRED})}
 
 
 def _sets(folder: str):
