@@ -525,7 +525,7 @@ def test_shipped_transfer_sources():
         f"{steps['cartpole-balance-cody']}K env steps of cartpole-balance (cody, bfloat16), frozen"
     # the campaign's float32 arms recorded the campaign clone's path; found by digest as well
     for method, encoder in (("cody", "cartpole-balance-cody-fp32"), ("non-pred", "cartpole-balance-non-pred-fp32"),
-                            ("sac-ae", "cartpole-balance-sac-ae-fp32")):
+                            ("sac-ae", "cartpole-balance-sac-ae-fp32"), ("curl", "cartpole-balance-curl-fp32")):
         key = ("cartpole-swingup", f"transfer[frozen {method} from cartpole-balance]", encoder)
         assert pooled_source(sources[key]) == f"100K env steps of cartpole-balance ({method}, float32), frozen"
     assert pooled_source(sources[("walker-run", "transfer[frozen cody from walker-walk]", "walker-walk-cody")]) == \
