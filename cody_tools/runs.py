@@ -332,8 +332,7 @@ def prepare(folder: Path, resume: bool, force: bool) -> None:
         if folder.is_dir():  # a checkpoint write stopped between its renames is completed first
             for note in recover_files(folder):
                 print(f"note: {note}", file=sys.stderr)
-        if not (folder / SNAPSHOT).is_file():
-            raise UsageError(f"cannot resume: {folder / SNAPSHOT} does not exist")
+        check_resumable(folder)  # no journal is left: the snapshot itself is needed
         return
     if _occupied(folder):
         if not force:
