@@ -53,10 +53,11 @@ def device_name(device: torch.device) -> str:
 _BF16_CHECKS = {"avx512_bf16": "_is_avx512_bf16_supported", "amx_tile": "_is_amx_tile_supported"}
 
 # measured with `cody bench --batch 64` at one thread (docs/performance.md): bfloat16 autocast
-# against float32 on a 2-core Xeon without AVX512_BF16 or AMX (2026-12-16), and on an EPYC with
-# AVX512_BF16 (2026-12-22)
-SLOW_BF16_NOTE = ("bfloat16 was about 3x slower than float32 on a CPU without them (2026-12-16; 2.5-3.1x "
-                  "faster on one with AVX512_BF16): drop --amp for float32, or keep it to match runs made with it")
+# against float32 on a 2-core Xeon with AVX-512 but without AVX512_BF16 or AMX (2026-12-16), on an
+# EPYC with AVX2 only (2026-12-22) and on an EPYC with AVX512_BF16 (2026-12-22)
+SLOW_BF16_NOTE = {"AVX512": "bfloat16 was about 3x slower than float32 on an AVX-512 CPU without them (2026-12-16)",
+                  "AVX2": "bfloat16 was 12-15x slower than float32 on an AVX2-only CPU (2026-12-22)"}
+FAST_BF16_NOTE = "2.5-3.1x faster on one with AVX512_BF16: drop --amp for float32, or keep it to match runs made with it"
 
 
 def cpu_features() -> dict[str, object]:
@@ -87,10 +88,14 @@ def fast_bfloat16(device: torch.device, features: dict[str, object] | None = Non
 def amp_warning(device: torch.device, features: dict[str, object] | None = None) -> str | None:
     """One line for ``--amp`` on a device where bfloat16 is slow (None where it is fast);
     ``features`` as for ``fast_bfloat16``."""
+    if device.type == "cuda":
+        return None
+    features = cpu_features() if features is None else features
     if fast_bfloat16(device, features):
         return None
+    slow = SLOW_BF16_NOTE["AVX512" if str(features.get("capability", "")).startswith("AVX512") else "AVX2"]
     return (f"warning: --amp (bfloat16 autocast) on {device_name(device)}, which has neither AVX512_BF16 nor "
-            f"AMX: {SLOW_BF16_NOTE}")
+            f"AMX: {slow}; {FAST_BF16_NOTE}")
 
 
 def precision_info(device: torch.device, amp: bool) -> dict[str, object]:

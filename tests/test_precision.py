@@ -45,8 +45,17 @@ def test_amp_warns_only_where_bfloat16_is_emulated(monkeypatch, avx512_bf16, amx
         assert warning is None
     else:
         assert warning.startswith("warning: --amp") and "\n" not in warning
-        assert "AVX512_BF16" in warning and "3x slower" in warning
+        assert "AVX512_BF16" in warning and "slower than float32" in warning
     assert dev.fast_bfloat16(torch.device("cuda")) is True  # no CUDA call: the type decides
+
+
+@pytest.mark.parametrize("capability, figure", [("AVX512", "3x slower"), ("AVX2", "12-15x slower"),
+                                                ("DEFAULT", "12-15x slower")])
+def test_the_warning_quotes_the_slowdown_measured_on_that_kind_of_cpu(capability, figure):
+    features = {"name": "x", "capability": capability, "avx512_bf16": False, "amx_tile": False}
+    warning = dev.amp_warning(torch.device("cpu"), features)
+    assert figure in warning and "\n" not in warning
+    assert dev.amp_warning(torch.device("cpu"), {**features, "amx_tile": True}) is None
 
 
 def test_a_torch_without_the_checks_counts_as_slow(monkeypatch):
