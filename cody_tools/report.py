@@ -391,19 +391,19 @@ def table_csv(tab: dict, steps: list[int]) -> str:
 
 
 def compute_markdown(runs: list[Run]) -> str:
-    """Seconds per 1000 env steps (train.csv wall time, evaluations included) per task and method."""
-    groups: dict[tuple[str, str], list[Run]] = defaultdict(list)
+    """Seconds per 1000 env steps (train.csv wall time, evaluations included) per task, method and
+    device: seeds of one arm run on two machines get a row each, never one mean over both."""
+    groups: dict[tuple[str, str, str], list[Run]] = defaultdict(list)
     for r in runs:
         if r.seconds_per_1k is not None:
-            groups[(r.task, r.method)].append(r)
+            groups[(r.task, r.method, r.device)].append(r)
     lines = ["| task | method | s / 1000 env steps | runs | device | paper (authors' code, RTX 2080, range over tasks) |",
              "|---|---|---|---|---|---|"]
-    for (task, method), group in sorted(groups.items()):
+    for (task, method, device), group in sorted(groups.items()):
         secs = [r.seconds_per_1k for r in group]
-        devices = ", ".join(sorted({r.device for r in group}))
         paper = PAPER_COMPUTE.get(base_label(method))
         ref = f"{paper[0]}-{paper[1]}" if paper else ""
-        lines.append(f"| {task} | {method} | {np.mean(secs):.1f} | {len(group)} | {devices} | {ref} |")
+        lines.append(f"| {task} | {method} | {np.mean(secs):.1f} | {len(group)} | {device} | {ref} |")
     return "\n".join(lines)
 
 

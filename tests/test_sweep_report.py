@@ -200,6 +200,18 @@ def test_report_means_and_standard_errors(tmp_path):
     assert "| 14-56 |" in compute  # the paper's CoDy compute range beside the measured figure
 
 
+def test_compute_has_a_row_per_device_for_seeds_run_on_two_machines(tmp_path):
+    root = tmp_path / "runs"
+    evals = [(0, 10), (100_000, 500)]
+    for seed, wall, device in ((1, 1000.0, "Xeon"), (2, 3000.0, "Xeon"), (3, 9000.0, "EPYC")):
+        run = write_run(root, "cartpole-swingup", "cody", seed, evals, wall=wall)
+        (run / "run_info.json").write_text(json.dumps({"device_name": device}))
+    res = make_report(root, [100_000], tmp_path / "o")
+    assert [r["n_seeds"] for r in rows(res.table_csv)] == ["3"]  # one arm in the table
+    compute = [ln.split(" | ") for ln in res.compute_md.read_text().splitlines() if ln.startswith("| cartpole")]
+    assert [(c[2], c[3], c[4]) for c in compute] == [("90.0", "1", "EPYC"), ("20.0", "2", "Xeon")]
+
+
 def test_report_puts_the_papers_sac_ae_beside_a_sac_ae_run(tmp_path):
     root = tmp_path / "runs"
     write_run(root, "cartpole-swingup", "sac-ae", 1, [(0, 50), (100_000, 300), (500_000, 700)])
