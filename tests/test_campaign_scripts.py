@@ -98,6 +98,18 @@ def test_frozen_arms_skips_finished_seeds_and_stops_after_a_time_limit_exit(camp
     assert "--seed 2 --run-dir runs/transfer-curl-fp32" in calls[0] and "--resume" in calls[0]
 
 
+def test_frozen_arms_trains_in_bfloat16_only_with_amp_1(campaign):
+    source = campaign / "src" / "checkpoints" / "cartpole-balance-cody"
+    source.mkdir(parents=True)
+    (source / "encoder.pt").write_text("")
+    for env in ({}, {"AMP": "0"}, {"AMP": "1"}):
+        _run("frozen_arms.sh", "cody", "src/checkpoints/cartpole-balance-cody", "+1 hour", "4",
+             cwd=campaign, campaign=campaign, CODY_RC="75", **env)
+    calls = _calls(campaign)
+    assert len(calls) == 3 and ["--amp" in c for c in calls] == [False, False, True]
+    assert "--seed 4 --amp --run-dir runs/transfer-cody --time-limit" in calls[2]
+
+
 def _git(repo: Path, *args: str) -> str:
     return subprocess.run(["git", *args], cwd=repo, env={**os.environ, **GIT_ENV}, check=True, capture_output=True,
                           text=True).stdout
