@@ -56,7 +56,7 @@ _BF16_CHECKS = {"avx512_bf16": "_is_avx512_bf16_supported", "amx_tile": "_is_amx
 # against float32 on a 2-core Xeon with AVX-512 but without AVX512_BF16 or AMX (2026-12-16), on an
 # EPYC with AVX2 only (2026-12-22) and on an EPYC with AVX512_BF16 (2026-12-22)
 SLOW_BF16_NOTE = {"AVX512": "bfloat16 was about 3x slower than float32 on an AVX-512 CPU without them (2026-12-16)",
-                  "AVX2": "bfloat16 was 12-15x slower than float32 on an AVX2-only CPU (2026-12-22)"}
+                  "AVX2": "bfloat16 was 9-15x slower than float32 on an AVX2-only CPU (2026-12-22 and 24)"}
 FAST_BF16_NOTE = "2.5-3.1x faster on one with AVX512_BF16: drop --amp for float32, or keep it to match runs made with it"
 
 

@@ -49,8 +49,8 @@ def test_amp_warns_only_where_bfloat16_is_emulated(monkeypatch, avx512_bf16, amx
     assert dev.fast_bfloat16(torch.device("cuda")) is True  # no CUDA call: the type decides
 
 
-@pytest.mark.parametrize("capability, figure", [("AVX512", "3x slower"), ("AVX2", "12-15x slower"),
-                                                ("DEFAULT", "12-15x slower")])
+@pytest.mark.parametrize("capability, figure", [("AVX512", "3x slower"), ("AVX2", "9-15x slower"),
+                                                ("DEFAULT", "9-15x slower")])
 def test_the_warning_quotes_the_slowdown_measured_on_that_kind_of_cpu(capability, figure):
     features = {"name": "x", "capability": capability, "avx512_bf16": False, "amx_tile": False}
     warning = dev.amp_warning(torch.device("cpu"), features)
