@@ -57,8 +57,8 @@ ALIASES: dict[str, str] = {"ball-in-cup-catch": "ball_in_cup-catch"}
 
 
 def task_names() -> list[str]:
-    """Every name ``get_task`` accepts: the registry's, then the aliases."""
-    return [*TASKS, *ALIASES]
+    """Every name ``get_task`` accepts: the registry's in alphabetical order, then the aliases."""
+    return [*sorted(TASKS), *ALIASES]
 
 
 def get_task(name: str) -> TaskSpec:

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import torch
 
-from cody_tools.envs import ALIASES, TASKS, TaskSpec, UnknownTaskError, get_task, make_env
+from cody_tools.envs import ALIASES, TASKS, TaskSpec, UnknownTaskError, get_task, make_env, task_names
 
 AGENT_STEPS = 4  # per episode in the short-episode tests
 
@@ -120,6 +120,12 @@ def test_alias_and_registry():
     assert fields == ("ball_in_cup", "catch", 4, 256)
     assert TASKS["cheetah-run"].batch_size == 512
     assert isinstance(spec, TaskSpec) and len(TASKS) == 9
+
+
+def test_task_names_lists_the_registry_in_order_then_the_aliases():
+    names = task_names()  # what an option's error message lists, e.g. transfer's --dst
+    assert names[: len(TASKS)] == sorted(TASKS) and names[len(TASKS):] == list(ALIASES)
+    assert all(get_task(n) is TASKS[ALIASES.get(n, n)] for n in names)
 
 
 # the paper's per-task table (SPEC: action repeat, batch); transfer tasks take their domain's
