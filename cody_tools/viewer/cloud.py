@@ -36,8 +36,11 @@ class CloudSlot:
         self.frame = scene.add_frame(root, show_axes=False)
         self.cloud = scene.add_point_cloud(f"{root}/latents", state.points, state.colors(), point_size=size,
                                            point_shape="circle")
-        self.marker = scene.add_icosphere(f"{root}/selection", radius=1.5 * size, color=SELECTION_RGB,
-                                          visible=False, cast_shadow=False, receive_shadow=False)
+        # the marker is a point cloud of one point (moved by its node's position), not a sphere mesh:
+        # a lit mesh makes each page build its lighting shaders on the first click, about 8 s
+        # with software WebGL (a headless or remote browser) before the page shows the selection
+        self.marker = scene.add_point_cloud(f"{root}/selection", np.zeros((1, 3), np.float32), SELECTION_RGB,
+                                            point_size=3.0 * size, point_shape="circle", visible=False)
         self.near = scene.add_point_cloud(f"{root}/neighbours", np.zeros((1, 3), np.float32), NEIGHBOUR_RGB,
                                           point_size=1.6 * size, point_shape="circle", visible=False)
         self.label = scene.add_label(f"{root}/name", " ", position=(0.0, 0.0, LABEL_HEIGHT),
