@@ -5,7 +5,8 @@ pages on it and clicks points round-robin over the pages: each click's round tri
 from the click to the page showing the newly selected row in its panel (polled every 5 ms).
 Every page also switches its colouring every ``--colour-every`` clicks. The server's resident
 memory (VmRSS) is read after a warm-up (each page's first click and colouring) and after the
-clicks, for its growth per interaction. Prints one JSON object; ``--out`` also writes it.
+clicks, for its growth per interaction. Each page's first click is timed on its own (``first_click_ms``,
+waited for up to 60 s): a page may do one-off work (shaders) on its first selection. Prints one JSON object; ``--out`` also writes it.
 """
 
 from __future__ import annotations
@@ -74,18 +75,19 @@ def main() -> None:
             misses, trips, switches = 0, [], 0
             cursor = [i for i in range(args.pages)]   # each page walks the targets from its own start
 
-            def click(i: int) -> float | None:
+            def click(i: int, timeout_s: float = 8.0) -> float | None:
                 nonlocal misses
                 for _ in range(len(targets)):
-                    row, seconds = pages.click_and_wait(opened[i], targets[cursor[i] % len(targets)], 8.0)
+                    row, seconds = pages.click_and_wait(opened[i], targets[cursor[i] % len(targets)], timeout_s)
                     cursor[i] += args.pages
                     if row is not None:
                         return seconds
                     misses += 1
                 raise RuntimeError(f"page {i}: no click selected a point")
 
-            for i in range(args.pages):                # warm-up, untimed
-                click(i)
+            first = []
+            for i in range(args.pages):                # warm-up: the first clicks, timed apart
+                first.append(click(i, 60.0))
                 pages.choose_coloring(opened[i], COLOURINGS[1])
             before = pages.rss_mb(proc.pid)
             start = time.perf_counter()
@@ -106,6 +108,7 @@ def main() -> None:
     result = {
         "machine": f"{cpu_model()}, {len(os.sched_getaffinity(0))} cores",
         "pages": args.pages, "clicks": len(trips), "colour_switches": switches, "missed_clicks": misses,
+        "first_click_ms": [t * 1000 for t in first],
         "round_trip_ms": {"median": statistics.median(ms), "p95": percentile(ms, 95), "min": min(ms),
                           "max": max(ms)},
         "server_rss_mb": {"after_warmup": before, "after": after,
