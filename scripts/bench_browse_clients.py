@@ -5,8 +5,9 @@ pages on it and clicks points round-robin over the pages: each click's round tri
 from the click to the page showing the newly selected row in its panel (polled every 5 ms).
 Every page also switches its colouring every ``--colour-every`` clicks. The server's resident
 memory (VmRSS) is read after a warm-up (each page's first click and colouring) and after the
-clicks, for its growth per interaction. Each page's first click is timed on its own (``first_click_ms``,
-waited for up to 60 s): a page may do one-off work (shaders) on its first selection. Prints one JSON object; ``--out`` also writes it.
+clicks, for its growth per interaction. Each page's first click is timed on its own
+(``first_click_ms``, waited for up to 60 s): a page may do one-off work (shaders) on its first
+selection. Prints one JSON object; ``--out`` also writes it.
 """
 
 from __future__ import annotations
