@@ -82,6 +82,6 @@ def get_task(name: str) -> TaskSpec:
 
 
 def _unknown_task_message(name: str) -> str:
-    close = difflib.get_close_matches(name, [*TASKS, *ALIASES], n=1)
+    close = difflib.get_close_matches(name, task_names(), n=1)
     hint = f"; did you mean '{ALIASES.get(close[0], close[0])}'?" if close else ";"
     return f"unknown task '{name}'{hint} known tasks: {', '.join(sorted(TASKS))}"
