@@ -46,7 +46,7 @@ def _fake_run(folder: Path, steps: int, last: int) -> None:
         (folder / name).write_text("{}")
 
 
-@pytest.mark.parametrize("script", ["frozen_arms.sh", "source.sh", "commit_arm.sh", "commit_source.sh"])
+@pytest.mark.parametrize("script", ["frozen_arms.sh", "scratch_arms.sh", "source.sh", "commit_arm.sh", "commit_source.sh"])
 def test_scripts_without_arguments_print_their_usage_and_exit_2(script, campaign):
     out = _run(script, cwd=campaign, campaign=campaign)
     assert out.returncode == 2
@@ -110,6 +110,30 @@ def test_frozen_arms_trains_in_bfloat16_only_with_amp_1(campaign):
     assert "--seed 4 --amp --run-dir runs/transfer-cody --time-limit" in calls[2]
 
 
+def test_scratch_arms_start_in_bfloat16_resume_from_a_snapshot_and_skip_finished_seeds(campaign):
+    out = _run("scratch_arms.sh", "pixel-sac", "+2 hours", "4", cwd=campaign, campaign=campaign, CODY_RC="75")
+    assert "exit 75" in out.stdout, out.stdout + out.stderr
+    threads, args = _calls(campaign)[0].split(" ", 1)
+    assert threads == "1"
+    assert args.startswith("train --task cartpole-swingup --method pixel-sac --preset cpu --amp --seed 4 "
+                           "--run-dir runs/scratch-pixel-sac/seed4 --time-limit ")
+
+    run = campaign / "runs" / "scratch-pixel-sac"
+    _fake_run(run / "seed4", steps=100_000, last=30_000)
+    (run / "seed4" / "snapshot.pt").write_text("")
+    _run("scratch_arms.sh", "pixel-sac", "+2 hours", cwd=campaign, campaign=campaign, CODY_RC="75")
+    calls = _calls(campaign)
+    assert len(calls) == 2, "after seed 4 stops itself (exit 75), seed 5 must not start"
+    assert "train --run-dir runs/scratch-pixel-sac/seed4 --resume --time-limit" in calls[1]
+    assert "--amp" not in calls[1], "a resumed run keeps the config it was started with"
+
+    with (run / "seed4" / "eval.csv").open("a") as f:
+        f.write("".join(f"{s},300,1.0,5,1.0\n" for s in range(35_000, 100_001, 5000)))
+    out = _run("scratch_arms.sh", "pixel-sac", "+2 hours", cwd=campaign, campaign=campaign)
+    assert "seed 4: done already" in out.stdout
+    assert "--seed 5 --run-dir runs/scratch-pixel-sac/seed5" in _calls(campaign)[2]
+
+
 def _git(repo: Path, *args: str) -> str:
     return subprocess.run(["git", *args], cwd=repo, env={**os.environ, **GIT_ENV}, check=True, capture_output=True,
                           text=True).stdout
@@ -147,3 +171,17 @@ def test_commit_source_copies_the_checkpoints_too(campaign, checkout):
     files = set(_git(checkout, "show", "--name-only", "--format=", "HEAD").split())
     names = ("encoder.pt", "policy.pt", "config.json", "run_info.json", "eval.csv", "train.csv")
     assert files == {f"checkpoints/campaign/cartpole-balance-curl-fp32/{n}" for n in names}
+
+
+def test_commit_arm_commits_a_scratch_seed_into_its_scratch_folder(campaign, checkout):
+    _fake_run(campaign / "runs" / "scratch-cody" / "seed4", steps=100_000, last=95_000)
+    out = _run("commit_arm.sh", "scratch-cody", "4", cwd=checkout, campaign=campaign)
+    assert out.returncode == 1 and "not 100000" in out.stdout
+
+    _fake_run(campaign / "runs" / "scratch-cody" / "seed5", steps=100_000, last=100_000)
+    out = _run("commit_arm.sh", "scratch-cody", "5", cwd=checkout, campaign=campaign)
+    assert out.returncode == 0, out.stdout + out.stderr
+    files = set(_git(checkout, "show", "--name-only", "--format=", "HEAD").split())
+    names = ("config.json", "run_info.json", "train.csv", "eval.csv")
+    assert files == {f"docs/results/transfer-cartpole/scratch-cody/seed5/{n}" for n in names}
+    assert _git(checkout, "log", "-1", "--format=%s").startswith("#41: cody from scratch -> cartpole-swingup, seed 5")
