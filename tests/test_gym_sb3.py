@@ -32,7 +32,8 @@ SEED, EVAL_SEED, STEPS = 1, 1_000_004, 400
 
 
 @pytest.mark.slow
-def test_sb3_sac_learns_cartpole_swingup_on_the_frozen_shipped_encoder(one_thread):
+def test_sb3_sac_learns_cartpole_swingup_on_the_frozen_shipped_encoder(one_thread, tmp_path, monkeypatch):
+    monkeypatch.setenv("SB3_LOGDIR", str(tmp_path / "sb3"))  # SB3 makes its logger's folder in /tmp otherwise
     encoder = load_encoder(SHIPPED / "encoder.pt")
     weights = {k: v.clone() for k, v in encoder.encoder.state_dict().items()}
     env, eval_env = cg.make(SWINGUP, encoder=encoder), cg.make(SWINGUP, encoder=encoder)
