@@ -46,7 +46,10 @@ def _fake_run(folder: Path, steps: int, last: int) -> None:
         (folder / name).write_text("{}")
 
 
-@pytest.mark.parametrize("script", ["frozen_arms.sh", "scratch_arms.sh", "source.sh", "commit_arm.sh", "commit_source.sh"])
+SCRIPT_NAMES = ["frozen_arms.sh", "scratch_arms.sh", "source.sh", "commit_arm.sh", "commit_source.sh"]
+
+
+@pytest.mark.parametrize("script", SCRIPT_NAMES)
 def test_scripts_without_arguments_print_their_usage_and_exit_2(script, campaign):
     out = _run(script, cwd=campaign, campaign=campaign)
     assert out.returncode == 2
