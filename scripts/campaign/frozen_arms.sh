@@ -18,16 +18,12 @@ amp=(); [ "${AMP:-0}" = 1 ] && amp=(--amp)
 cd "${CAMPAIGN:-/work/campaign}" || exit 2
 [ -f "$source/encoder.pt" ] || { echo "no encoder.pt in $source"; exit 2; }
 end=$(stop_time "$stop_at") || exit 2
-for s in $seeds; do
-  # a seed is done when its last evaluation is at its budget (transfer.json is written at the start)
-  if finished "runs/transfer-$arm/seed$s/transfer"; then echo "seed $s: done already"; continue; fi
-  left=$(( end - $(date +%s) ))
-  if [ "$left" -le 300 ]; then echo "seed $s: less than 5 min left, not started"; break; fi
-  echo "== $(date -u +%H:%M:%S) seed $s, --time-limit ${left}s"
+# a seed is done when its last evaluation is at its budget (transfer.json is written at the start)
+run_of() { echo "runs/transfer-$arm/seed$1/transfer"; }
+train() {
   OMP_NUM_THREADS=1 MUJOCO_GL=egl nice -n 10 src/.venv/bin/cody transfer --src cartpole-balance \
-    --dst cartpole-swingup --ckpt "$source" --preset cpu --baseline none --seed "$s" "${amp[@]}" \
-    --run-dir "runs/transfer-$arm" --time-limit "${left}s" --resume --no-progress
-  rc=$?
-  echo "== $(date -u +%H:%M:%S) seed $s: exit $rc"
-  [ $rc -eq 0 ] || break   # 75: stopped by the time limit (a snapshot); anything else: see above
-done
+    --dst cartpole-swingup --ckpt "$source" --preset cpu --baseline none --seed "$1" "${amp[@]}" \
+    --run-dir "runs/transfer-$arm" --time-limit "$2s" --resume --no-progress
+}
+# shellcheck disable=SC2086  # the seeds are words
+each_seed "$end" run_of train $seeds

@@ -16,3 +16,22 @@ stop_time() {
   [ "$end" -gt "$(date +%s)" ] || end=$(( end + 86400 ))   # a slot that passes midnight
   echo "$end"
 }
+
+# each_seed END RUN_OF TRAIN SEED...: the seeds one after another. A seed whose run folder
+# ($(RUN_OF SEED)) is finished is skipped; with 5 min or less left to END the loop stops; else
+# TRAIN SEED LEFT_S trains it, and a nonzero exit (75: stopped by the time limit, with a snapshot
+# that the same command continues next time; anything else: see its output) ends the loop
+each_seed() {
+  local end=$1 run_of=$2 train=$3 s left rc
+  shift 3
+  for s in "$@"; do
+    if finished "$("$run_of" "$s")"; then echo "seed $s: done already"; continue; fi
+    left=$(( end - $(date +%s) ))
+    if [ "$left" -le 300 ]; then echo "seed $s: less than 5 min left, not started"; break; fi
+    echo "== $(date -u +%H:%M:%S) seed $s, --time-limit ${left}s"
+    "$train" "$s" "$left"
+    rc=$?
+    echo "== $(date -u +%H:%M:%S) seed $s: exit $rc"
+    [ $rc -eq 0 ] || break
+  done
+}

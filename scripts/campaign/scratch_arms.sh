@@ -15,20 +15,16 @@ method=$1; stop_at=$2; shift 2
 seeds=${*:-4 5}
 cd "${CAMPAIGN:-/work/campaign}" || exit 2
 end=$(stop_time "$stop_at") || exit 2
-for s in $seeds; do
-  run=runs/scratch-$method/seed$s
-  if finished "$run"; then echo "seed $s: done already"; continue; fi
-  left=$(( end - $(date +%s) ))
-  if [ "$left" -le 300 ]; then echo "seed $s: less than 5 min left, not started"; break; fi
+run_of() { echo "runs/scratch-$method/seed$1"; }
+train() {
+  local run what
+  run=$(run_of "$1")
   if [ -f "$run/snapshot.pt" ]; then
     what=(--run-dir "$run" --resume)
   else
-    what=(--task cartpole-swingup --method "$method" --preset cpu --amp --seed "$s" --run-dir "$run")
+    what=(--task cartpole-swingup --method "$method" --preset cpu --amp --seed "$1" --run-dir "$run")
   fi
-  echo "== $(date -u +%H:%M:%S) $run, --time-limit ${left}s"
-  OMP_NUM_THREADS=1 MUJOCO_GL=egl nice -n 10 src/.venv/bin/cody train "${what[@]}" --time-limit "${left}s" \
-    --no-progress
-  rc=$?
-  echo "== $(date -u +%H:%M:%S) $run: exit $rc"
-  [ $rc -eq 0 ] || break   # 75: stopped by the time limit (a snapshot); anything else: see above
-done
+  OMP_NUM_THREADS=1 MUJOCO_GL=egl nice -n 10 src/.venv/bin/cody train "${what[@]}" --time-limit "$2s" --no-progress
+}
+# shellcheck disable=SC2086  # the seeds are words
+each_seed "$end" run_of train $seeds
