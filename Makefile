@@ -57,15 +57,13 @@ chromium:
 	@test -x /usr/bin/chromium || (apt-get update && apt-get install -y chromium)
 
 # the suite in TEST_WORKERS processes (pytest-xdist), each test file in one of them: its
-# fixtures are built once, and the two cores of the CI machine are both busy. Files go out in
-# collection order, where tests/conftest.py puts the longest first (xdist's own reorder, by
-# number of tests, left the minute-long files with one or two tests to the end, one worker idle);
-# the 30 slowest tests are listed at the end (where the next minutes are to be won). One
-# BLAS/OpenMP thread per worker: two workers of two threads each on two cores only fight over them
+# fixtures are built once, and the two cores of the CI machine are both busy; the 30 slowest
+# tests are listed at the end (where the next minutes are to be won). One BLAS/OpenMP thread
+# per worker: two workers of two threads each on two cores only fight over them
 TEST_WORKERS ?= 2
 TEST_THREADS ?= 1
 test: $(VENV)/.installed-test chromium
-	OMP_NUM_THREADS=$(TEST_THREADS) $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --no-loadscope-reorder --durations=30
+	OMP_NUM_THREADS=$(TEST_THREADS) $(BIN)/python -m pytest -q -n $(TEST_WORKERS) --dist loadfile --durations=30
 
 clean:
 	rm -rf $(VENV) build *.egg-info

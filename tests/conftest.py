@@ -11,24 +11,6 @@ os.environ.setdefault("MUJOCO_GL", "egl")
 if importlib.util.find_spec("cody_tools") is None:
     sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-# The files that take about a minute or more on a 2-core machine, longest first (measured in one
-# `make test` beside two training runs, 2026-12-24: 200 s down to 54 s). They run first:
-# `make test` hands whole files to its two workers in collection order (--dist loadfile
-# --no-loadscope-reorder), and a long file handed out last keeps one worker busy while the other
-# has nothing left. A file missing here only runs in its alphabetical place.
-LONG_FILES = (
-    "test_graceful_stop.py", "test_browse_clients.py", "test_sweep_cluster.py", "test_sweep_report.py",
-    "test_shipped_checkpoints.py", "test_markov_large.py", "test_train.py", "test_encoder_sources.py",
-    "test_gym_sb3.py", "test_markov.py", "test_run_folder_safety.py", "test_markov_validation.py",
-    "test_transfer.py",
-)
-
-
-def pytest_collection_modifyitems(items: list) -> None:
-    """The long files first, each file's tests kept together and in their own order."""
-    rank = {name: i for i, name in enumerate(LONG_FILES)}
-    items.sort(key=lambda item: rank.get(item.path.name, len(LONG_FILES)))
-
 
 @pytest.fixture(scope="module")
 def one_thread():
